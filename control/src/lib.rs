@@ -1,0 +1,1 @@
+//! Kinematics, manipulability and control laws for manipulability-matched teleoperation.

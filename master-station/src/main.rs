@@ -1,0 +1,6 @@
+//! master-station binary.
+
+fn main() {
+    eprintln!("master-station: not yet implemented (see issue 3)");
+    std::process::exit(2);
+}

@@ -1,0 +1,1 @@
+//! Wire protocol between the master and slave stations.

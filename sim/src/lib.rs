@@ -1,0 +1,1 @@
+//! Offline simulator: plants, operator model, paths, scenarios and reports.

@@ -1,0 +1,6 @@
+//! slave-station binary.
+
+fn main() {
+    eprintln!("slave-station: not yet implemented (see issue 3)");
+    std::process::exit(2);
+}
