@@ -1,0 +1,1 @@
+//! Station runtime: real-time loop, lock-free hand-over buffers, recorder, teleoperation state machine.
