@@ -1,1 +1,98 @@
-//! Wire protocol between the master and slave stations.
+//! Wire protocol between the master and slave stations (and an external
+//! master device): message types, the one [`encode`] / [`decode`] pair, and
+//! the Zenoh key-expression layout ([`keys`]).
+//!
+//! Pure library: no networking, no I/O. Decoded messages are `Copy` and hold
+//! no heap data (joint vectors are [`JointVec`], fixed capacity), so they
+//! can cross a lock-free buffer into a real-time thread. [`encode`] writes
+//! into a caller-provided buffer without allocating.
+//!
+//! ```
+//! use protocol::{decode, encode, Message, Setpoint, TeleopState, MAX_MESSAGE_LEN};
+//! let sp = Setpoint {
+//!     seq: 1,
+//!     sent_ns: 1_700_000_000_000_000_000,
+//!     position_m: [0.30, 0.10],
+//!     velocity_mps: [0.0, 0.05],
+//!     engaged: true,
+//!     clutch: false,
+//!     master_state: TeleopState::Enabled,
+//! };
+//! let mut buf = [0u8; MAX_MESSAGE_LEN];
+//! let n = encode(&Message::Setpoint(sp), &mut buf).expect("finite setpoint");
+//! assert_eq!(decode(&buf[..n]).expect("valid"), Message::Setpoint(sp));
+//! ```
+//!
+//! # Wire layout
+//!
+//! Every message is one Zenoh payload:
+//!
+//! | bytes | content |
+//! |-------|---------|
+//! | 0     | protocol version, [`PROTOCOL_VERSION`] (currently 1) |
+//! | 1     | message kind tag, [`MessageKind`] |
+//! | 2..   | body, exactly one value of the kind's type, nothing after it |
+//!
+//! | tag | kind | body type | direction |
+//! |-----|------|-----------|-----------|
+//! | 0   | (reserved, never valid) | | |
+//! | 1   | [`MessageKind::Setpoint`] | [`Setpoint`] | master -> slave |
+//! | 2   | [`MessageKind::SlaveState`] | [`SlaveState`] | slave -> master |
+//! | 3   | [`MessageKind::Heartbeat`] | [`Heartbeat`] | both ways |
+//! | 4   | [`MessageKind::OperatorCommand`] | [`OperatorCommand`] | operator -> master |
+//! | 5   | [`MessageKind::DeviceJointState`] | [`DeviceJointState`] | device -> master |
+//! | 6   | [`MessageKind::DeviceTorque`] | [`DeviceTorque`] | master -> device |
+//!
+//! The body lists the struct's fields in declaration order, with no field
+//! names or padding (version 1 uses the postcard format, but no call site
+//! depends on that):
+//!
+//! | field type | encoding |
+//! |------------|----------|
+//! | `u64` | unsigned LEB128 varint, 1 to 10 bytes |
+//! | `f64` | 8 bytes, IEEE 754 little endian; must be finite |
+//! | `bool` | 1 byte, `0` or `1` |
+//! | `[f64; 2]` | 2 × `f64`, no length |
+//! | [`JointVec`] | varint length (≤ [`JointVec::CAPACITY`]), then that many `f64` |
+//! | [`Spd2`] | 3 × `f64`: `m00, m01, m11`; must be positive definite |
+//! | enum | varint variant index (declaration order), then the variant's data |
+//! | `Option<T>` | 1 byte `0` (none) or `1` followed by `T` |
+//!
+//! [`decode`] is strict: it rejects another version, an unknown tag, a
+//! truncated or over-long input, a malformed body, a joint vector over
+//! capacity, any NaN or infinity, and a matrix that is not SPD, each with
+//! its own [`DecodeError`] variant. It never panics, whatever the bytes.
+//! `tests/wire_format.rs` pins the exact bytes of sample messages.
+//!
+//! # Versioning policy
+//!
+//! - Appending a variant at the end of an enum ([`TeleopState`],
+//!   [`FaultReason`], [`NullSpaceMode`], [`OperatorCommand`], ...) or
+//!   appending a new [`MessageKind`] with a new tag keeps the version: old
+//!   messages keep their exact bytes, and an old peer rejects the new value
+//!   as [`DecodeError::Malformed`] / [`DecodeError::UnknownKind`] instead
+//!   of misreading it. **Never reorder, remove or renumber** variants or
+//!   tags.
+//! - Any other change (a field added, removed, retyped or reordered, another
+//!   body codec) bumps [`PROTOCOL_VERSION`]. Both stations must then be
+//!   upgraded together: a peer on another version is rejected with
+//!   [`DecodeError::UnsupportedVersion`], never half-understood.
+//! - A failing golden vector in `tests/wire_format.rs` means such a
+//!   migration is genuinely required, not that the vector needs updating.
+
+mod codec;
+mod joints;
+pub mod keys;
+mod messages;
+mod spd;
+
+pub use crate::codec::{
+    DecodeError, EncodeError, HEADER_LEN, MAX_MESSAGE_LEN, Message, MessageKind, PROTOCOL_VERSION,
+    Payload, decode, decode_as, encode, encode_to_vec,
+};
+pub use crate::joints::{CapacityError, JointVec};
+pub use crate::messages::{
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, NullSpaceMode, OperatorCommand,
+    Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
+};
+pub use crate::spd::{Spd2, SpdError};

@@ -1,0 +1,472 @@
+//! Zenoh key-expression layout: the one place that says which message goes
+//! on which key.
+//!
+//! Every key starts with [`ROOT`] and a validated [`Rig`] name, so several
+//! rigs share one Zenoh network without seeing each other's traffic:
+//!
+//! | key expression                           | payload                          | publisher            | subscriber       | function                      |
+//! |------------------------------------------|----------------------------------|----------------------|------------------|-------------------------------|
+//! | `teleop/<rig>/master/setpoint`           | [`Setpoint`](crate::Setpoint)    | master station       | slave station    | [`setpoint`]                  |
+//! | `teleop/<rig>/slave/state`               | [`SlaveState`](crate::SlaveState)| slave station        | master station   | [`slave_state`]               |
+//! | `teleop/<rig>/master/heartbeat`          | [`Heartbeat`](crate::Heartbeat)  | master station       | slave station    | [`master_heartbeat`]          |
+//! | `teleop/<rig>/slave/heartbeat`           | [`Heartbeat`](crate::Heartbeat)  | slave station        | master station   | [`slave_heartbeat`]           |
+//! | `teleop/<rig>/operator/command`          | [`OperatorCommand`](crate::OperatorCommand) | operator UI / tests | master station (and slave) | [`operator_command`] |
+//! | `teleop/<rig>/master/device/joint_state` | [`DeviceJointState`](crate::DeviceJointState) | hardware driver | master station | [`device_joint_state`] |
+//! | `teleop/<rig>/master/device/torque`      | [`DeviceTorque`](crate::DeviceTorque) | master station  | hardware driver  | [`device_torque`]             |
+//! | `teleop/<rig>/alive/master`              | liveliness token (no payload)    | master station       | slave station    | [`alive_master`]              |
+//! | `teleop/<rig>/alive/slave`               | liveliness token (no payload)    | slave station        | master station   | [`alive_slave`]               |
+//!
+//! Every payload is one message encoded with [`encode`](crate::encode) and
+//! read with [`decode`](crate::decode) (or [`decode_as`](crate::decode_as)).
+//! [`Topic`] lists the same table as data.
+//!
+//! ```
+//! use protocol::keys::{self, Rig};
+//! let rig: Rig = "bench-1".parse().expect("valid rig name");
+//! assert_eq!(keys::setpoint(&rig), "teleop/bench-1/master/setpoint");
+//! assert_eq!(keys::alive_slave(&rig), "teleop/bench-1/alive/slave");
+//! ```
+
+use core::fmt;
+use core::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{MessageKind, StationRole};
+
+/// First chunk of every key.
+pub const ROOT: &str = "teleop";
+
+/// Rig name used when none is configured.
+pub const DEFAULT_RIG: &str = "default";
+
+/// Longest accepted rig name, in bytes.
+pub const MAX_RIG_LEN: usize = 64;
+
+/// A validated rig name: one non-empty Zenoh key chunk.
+///
+/// Rejected: the empty string, names longer than [`MAX_RIG_LEN`] bytes,
+/// names starting with `@` (reserved by Zenoh), and any of `/ * $ # ?`,
+/// whitespace or control characters.
+///
+/// ```
+/// use protocol::keys::{Rig, RigError};
+/// assert_eq!(Rig::new("lab-a_2").expect("valid").as_str(), "lab-a_2");
+/// assert_eq!(Rig::new(""), Err(RigError::Empty));
+/// assert!(matches!(Rig::new("a/b"), Err(RigError::ForbiddenChar { ch: '/', .. })));
+/// ```
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Rig(String);
+
+/// Why a rig name was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RigError {
+    /// The name is empty.
+    #[error("rig name is empty")]
+    Empty,
+    /// The name is longer than [`MAX_RIG_LEN`] bytes.
+    #[error("rig name is {len} bytes long, at most {max} allowed")]
+    TooLong {
+        /// Length of the name, bytes.
+        len: usize,
+        /// [`MAX_RIG_LEN`].
+        max: usize,
+    },
+    /// The name contains a character that is not allowed in one key chunk.
+    #[error("rig name contains forbidden character {ch:?} at byte {index}")]
+    ForbiddenChar {
+        /// The character.
+        ch: char,
+        /// Its byte offset in the name.
+        index: usize,
+    },
+    /// The name starts with `@`, which Zenoh reserves.
+    #[error("rig name must not start with '@'")]
+    ReservedPrefix,
+}
+
+impl Rig {
+    /// Validates `name` as a rig name.
+    ///
+    /// ```
+    /// assert!(protocol::keys::Rig::new("rig 1").is_err());
+    /// ```
+    pub fn new(name: &str) -> Result<Self, RigError> {
+        validate(name)?;
+        Ok(Self(name.to_owned()))
+    }
+
+    /// The name.
+    ///
+    /// ```
+    /// assert_eq!(protocol::keys::Rig::default().as_str(), "default");
+    /// ```
+    #[must_use]
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+fn validate(name: &str) -> Result<(), RigError> {
+    if name.is_empty() {
+        return Err(RigError::Empty);
+    }
+    if name.len() > MAX_RIG_LEN {
+        return Err(RigError::TooLong {
+            len: name.len(),
+            max: MAX_RIG_LEN,
+        });
+    }
+    if name.starts_with('@') {
+        return Err(RigError::ReservedPrefix);
+    }
+    if let Some((index, ch)) = name.char_indices().find(|&(_, c)| {
+        matches!(c, '/' | '*' | '$' | '#' | '?') || c.is_whitespace() || c.is_control()
+    }) {
+        return Err(RigError::ForbiddenChar { ch, index });
+    }
+    Ok(())
+}
+
+impl Default for Rig {
+    fn default() -> Self {
+        Self(DEFAULT_RIG.to_owned())
+    }
+}
+
+impl fmt::Display for Rig {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl AsRef<str> for Rig {
+    fn as_ref(&self) -> &str {
+        &self.0
+    }
+}
+
+impl FromStr for Rig {
+    type Err = RigError;
+    fn from_str(s: &str) -> Result<Self, RigError> {
+        Self::new(s)
+    }
+}
+
+impl TryFrom<String> for Rig {
+    type Error = RigError;
+    fn try_from(s: String) -> Result<Self, RigError> {
+        validate(&s)?;
+        Ok(Self(s))
+    }
+}
+
+impl From<Rig> for String {
+    fn from(r: Rig) -> String {
+        r.0
+    }
+}
+
+/// One row of the key layout table (see the [module docs](self)).
+///
+/// ```
+/// use protocol::keys::{Rig, Topic};
+/// use protocol::MessageKind;
+/// let rig = Rig::default();
+/// assert_eq!(Topic::SlaveState.key(&rig), "teleop/default/slave/state");
+/// assert_eq!(Topic::SlaveState.message_kind(), Some(MessageKind::SlaveState));
+/// assert_eq!(Topic::AliveMaster.message_kind(), None);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum Topic {
+    /// `teleop/<rig>/master/setpoint`.
+    Setpoint,
+    /// `teleop/<rig>/slave/state`.
+    SlaveState,
+    /// `teleop/<rig>/master/heartbeat`.
+    MasterHeartbeat,
+    /// `teleop/<rig>/slave/heartbeat`.
+    SlaveHeartbeat,
+    /// `teleop/<rig>/operator/command`.
+    OperatorCommand,
+    /// `teleop/<rig>/master/device/joint_state`.
+    DeviceJointState,
+    /// `teleop/<rig>/master/device/torque`.
+    DeviceTorque,
+    /// Liveliness token `teleop/<rig>/alive/master`.
+    AliveMaster,
+    /// Liveliness token `teleop/<rig>/alive/slave`.
+    AliveSlave,
+}
+
+impl Topic {
+    /// Every topic, in table order.
+    pub const ALL: &'static [Topic] = &[
+        Topic::Setpoint,
+        Topic::SlaveState,
+        Topic::MasterHeartbeat,
+        Topic::SlaveHeartbeat,
+        Topic::OperatorCommand,
+        Topic::DeviceJointState,
+        Topic::DeviceTorque,
+        Topic::AliveMaster,
+        Topic::AliveSlave,
+    ];
+
+    /// The key without the `teleop/<rig>/` prefix.
+    ///
+    /// ```
+    /// assert_eq!(protocol::keys::Topic::DeviceTorque.suffix(), "master/device/torque");
+    /// ```
+    #[must_use]
+    pub const fn suffix(self) -> &'static str {
+        match self {
+            Topic::Setpoint => "master/setpoint",
+            Topic::SlaveState => "slave/state",
+            Topic::MasterHeartbeat => "master/heartbeat",
+            Topic::SlaveHeartbeat => "slave/heartbeat",
+            Topic::OperatorCommand => "operator/command",
+            Topic::DeviceJointState => "master/device/joint_state",
+            Topic::DeviceTorque => "master/device/torque",
+            Topic::AliveMaster => "alive/master",
+            Topic::AliveSlave => "alive/slave",
+        }
+    }
+
+    /// The full key expression for `rig`.
+    ///
+    /// ```
+    /// use protocol::keys::{Rig, Topic};
+    /// let rig = Rig::new("r2").expect("valid");
+    /// assert_eq!(Topic::OperatorCommand.key(&rig), "teleop/r2/operator/command");
+    /// ```
+    #[must_use]
+    pub fn key(self, rig: &Rig) -> String {
+        format!("{ROOT}/{}/{}", rig.as_str(), self.suffix())
+    }
+
+    /// The message kind carried on this topic; `None` for liveliness tokens.
+    ///
+    /// ```
+    /// use protocol::{keys::Topic, MessageKind};
+    /// assert_eq!(Topic::MasterHeartbeat.message_kind(), Some(MessageKind::Heartbeat));
+    /// ```
+    #[must_use]
+    pub const fn message_kind(self) -> Option<MessageKind> {
+        match self {
+            Topic::Setpoint => Some(MessageKind::Setpoint),
+            Topic::SlaveState => Some(MessageKind::SlaveState),
+            Topic::MasterHeartbeat | Topic::SlaveHeartbeat => Some(MessageKind::Heartbeat),
+            Topic::OperatorCommand => Some(MessageKind::OperatorCommand),
+            Topic::DeviceJointState => Some(MessageKind::DeviceJointState),
+            Topic::DeviceTorque => Some(MessageKind::DeviceTorque),
+            Topic::AliveMaster | Topic::AliveSlave => None,
+        }
+    }
+
+    /// `true` for the liveliness-token topics.
+    ///
+    /// ```
+    /// assert!(protocol::keys::Topic::AliveSlave.is_liveliness());
+    /// ```
+    #[must_use]
+    pub const fn is_liveliness(self) -> bool {
+        self.message_kind().is_none()
+    }
+}
+
+/// `teleop/<rig>/master/setpoint`: [`Setpoint`](crate::Setpoint), master -> slave.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::setpoint(&rig), "teleop/default/master/setpoint");
+/// ```
+#[must_use]
+pub fn setpoint(rig: &Rig) -> String {
+    Topic::Setpoint.key(rig)
+}
+
+/// `teleop/<rig>/slave/state`: [`SlaveState`](crate::SlaveState), slave -> master.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::slave_state(&rig), "teleop/default/slave/state");
+/// ```
+#[must_use]
+pub fn slave_state(rig: &Rig) -> String {
+    Topic::SlaveState.key(rig)
+}
+
+/// `teleop/<rig>/master/heartbeat`: the master's [`Heartbeat`](crate::Heartbeat).
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::master_heartbeat(&rig), "teleop/default/master/heartbeat");
+/// ```
+#[must_use]
+pub fn master_heartbeat(rig: &Rig) -> String {
+    Topic::MasterHeartbeat.key(rig)
+}
+
+/// `teleop/<rig>/slave/heartbeat`: the slave's [`Heartbeat`](crate::Heartbeat).
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::slave_heartbeat(&rig), "teleop/default/slave/heartbeat");
+/// ```
+#[must_use]
+pub fn slave_heartbeat(rig: &Rig) -> String {
+    Topic::SlaveHeartbeat.key(rig)
+}
+
+/// The heartbeat key of the station with `role`.
+///
+/// ```
+/// use protocol::{keys, StationRole};
+/// let rig = keys::Rig::default();
+/// assert_eq!(keys::heartbeat(&rig, StationRole::Master), keys::master_heartbeat(&rig));
+/// ```
+#[must_use]
+pub fn heartbeat(rig: &Rig, role: StationRole) -> String {
+    match role {
+        StationRole::Master => master_heartbeat(rig),
+        StationRole::Slave => slave_heartbeat(rig),
+    }
+}
+
+/// `teleop/<rig>/operator/command`: [`OperatorCommand`](crate::OperatorCommand).
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::operator_command(&rig), "teleop/default/operator/command");
+/// ```
+#[must_use]
+pub fn operator_command(rig: &Rig) -> String {
+    Topic::OperatorCommand.key(rig)
+}
+
+/// `teleop/<rig>/master/device/joint_state`:
+/// [`DeviceJointState`](crate::DeviceJointState), hardware driver -> master station.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(
+///     protocol::keys::device_joint_state(&rig),
+///     "teleop/default/master/device/joint_state"
+/// );
+/// ```
+#[must_use]
+pub fn device_joint_state(rig: &Rig) -> String {
+    Topic::DeviceJointState.key(rig)
+}
+
+/// `teleop/<rig>/master/device/torque`:
+/// [`DeviceTorque`](crate::DeviceTorque), master station -> hardware driver.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::device_torque(&rig), "teleop/default/master/device/torque");
+/// ```
+#[must_use]
+pub fn device_torque(rig: &Rig) -> String {
+    Topic::DeviceTorque.key(rig)
+}
+
+/// `teleop/<rig>/alive/master`: the master station's liveliness token.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::alive_master(&rig), "teleop/default/alive/master");
+/// ```
+#[must_use]
+pub fn alive_master(rig: &Rig) -> String {
+    Topic::AliveMaster.key(rig)
+}
+
+/// `teleop/<rig>/alive/slave`: the slave station's liveliness token.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::alive_slave(&rig), "teleop/default/alive/slave");
+/// ```
+#[must_use]
+pub fn alive_slave(rig: &Rig) -> String {
+    Topic::AliveSlave.key(rig)
+}
+
+/// The liveliness token key of the station with `role`.
+///
+/// ```
+/// use protocol::{keys, StationRole};
+/// let rig = keys::Rig::default();
+/// assert_eq!(keys::alive(&rig, StationRole::Slave), keys::alive_slave(&rig));
+/// ```
+#[must_use]
+pub fn alive(rig: &Rig, role: StationRole) -> String {
+    match role {
+        StationRole::Master => alive_master(rig),
+        StationRole::Slave => alive_slave(rig),
+    }
+}
+
+/// `teleop/<rig>/alive/*`: matches both stations' liveliness tokens of one rig.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::alive_any(&rig), "teleop/default/alive/*");
+/// ```
+#[must_use]
+pub fn alive_any(rig: &Rig) -> String {
+    format!("{ROOT}/{}/alive/*", rig.as_str())
+}
+
+/// `teleop/*/alive/*`: matches every station of every rig on the network.
+pub const ALIVE_ALL_RIGS: &str = "teleop/*/alive/*";
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_topic_key_is_under_its_rig_and_unique() {
+        let rig = Rig::new("r").expect("valid");
+        let mut seen = std::collections::HashSet::new();
+        for t in Topic::ALL {
+            let key = t.key(&rig);
+            assert!(key.starts_with("teleop/r/"), "{key}");
+            assert!(seen.insert(key));
+        }
+    }
+
+    #[test]
+    fn rejects_each_forbidden_character() {
+        for bad in [
+            "a/b", "a*", "$x", "a#", "?", "a b", "a\tb", "a\nb", "a\u{7f}",
+        ] {
+            assert!(
+                matches!(Rig::new(bad), Err(RigError::ForbiddenChar { .. })),
+                "{bad:?} accepted"
+            );
+        }
+        assert_eq!(Rig::new("@admin"), Err(RigError::ReservedPrefix));
+        assert_eq!(
+            Rig::new(&"x".repeat(MAX_RIG_LEN + 1)),
+            Err(RigError::TooLong {
+                len: MAX_RIG_LEN + 1,
+                max: MAX_RIG_LEN
+            })
+        );
+        assert!(Rig::new(&"x".repeat(MAX_RIG_LEN)).is_ok());
+    }
+
+    #[test]
+    fn forbidden_char_reports_byte_index() {
+        assert_eq!(
+            Rig::new("é/"),
+            Err(RigError::ForbiddenChar { ch: '/', index: 2 })
+        );
+    }
+}

@@ -1,0 +1,290 @@
+//! Message bodies and the enums they carry.
+//!
+//! Every enum here is encoded on the wire by its variant *index* (in
+//! declaration order): **append new variants at the end, never reorder or
+//! remove one**, or old peers will misread new messages. In text (JSON,
+//! TOML, summaries) the variants are named in lower case / snake case.
+
+use core::fmt;
+use core::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{JointVec, Spd2};
+
+/// Implements `as_str`, `Display`, `FromStr` and `ALL` for a field-less enum.
+macro_rules! named_enum {
+    ($ty:ident, $what:literal, { $($variant:ident => $name:literal),+ $(,)? }) => {
+        impl $ty {
+            /// Every variant, in wire order.
+            pub const ALL: &'static [$ty] = &[$($ty::$variant),+];
+
+            /// The lower-case name used in text, e.g. in summaries and logs.
+            #[must_use]
+            pub const fn as_str(self) -> &'static str {
+                match self {
+                    $($ty::$variant => $name),+
+                }
+            }
+        }
+
+        impl fmt::Display for $ty {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl FromStr for $ty {
+            type Err = UnknownName;
+            fn from_str(s: &str) -> Result<Self, UnknownName> {
+                match s {
+                    $($name => Ok($ty::$variant),)+
+                    _ => Err(UnknownName { what: $what }),
+                }
+            }
+        }
+    };
+}
+
+/// A name given to `FromStr` is not one of the enum's lower-case names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} name")]
+#[non_exhaustive]
+pub struct UnknownName {
+    /// Which enum was being parsed, e.g. `"teleop state"`.
+    pub what: &'static str,
+}
+
+/// State of a station's teleoperation state machine.
+///
+/// ```
+/// use protocol::TeleopState;
+/// assert_eq!(TeleopState::Hold.as_str(), "hold");
+/// assert_eq!("aligning".parse::<TeleopState>(), Ok(TeleopState::Aligning));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TeleopState {
+    /// Not teleoperating; the slave holds still.
+    #[default]
+    Disabled,
+    /// The slave moves slowly to the master's mapped pose.
+    Aligning,
+    /// The slave follows the master.
+    Enabled,
+    /// Link stale or lost: the slave holds its position at zero velocity.
+    Hold,
+    /// Latched fault, cleared only by [`OperatorCommand::ResetFault`].
+    Fault,
+}
+
+named_enum!(TeleopState, "teleop state", {
+    Disabled => "disabled",
+    Aligning => "aligning",
+    Enabled => "enabled",
+    Hold => "hold",
+    Fault => "fault",
+});
+
+/// Why a station is in [`TeleopState::Hold`] or [`TeleopState::Fault`].
+///
+/// ```
+/// use protocol::FaultReason;
+/// assert_eq!(FaultReason::StaleSetpoint.as_str(), "stale_setpoint");
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultReason {
+    /// End-effector tracking error beyond tolerance (fault).
+    TrackingError,
+    /// A joint position limit was reached (fault).
+    JointLimit,
+    /// A joint velocity limit was exceeded (fault).
+    VelocityLimit,
+    /// NaN or infinite data in a command or measurement (fault).
+    NonFinite,
+    /// The slave's setpoint watchdog expired (hold).
+    StaleSetpoint,
+    /// The master's slave-state watchdog expired (hold).
+    StaleSlaveState,
+    /// The peer's heartbeat or liveliness token disappeared (hold).
+    LinkLost,
+    /// The peer station reports a fault (hold).
+    PeerFault,
+    /// The external master device stopped sending joint states (hold).
+    DeviceLost,
+    /// Alignment did not converge within its time budget (fault).
+    AlignmentTimeout,
+}
+
+named_enum!(FaultReason, "fault reason", {
+    TrackingError => "tracking_error",
+    JointLimit => "joint_limit",
+    VelocityLimit => "velocity_limit",
+    NonFinite => "non_finite",
+    StaleSetpoint => "stale_setpoint",
+    StaleSlaveState => "stale_slave_state",
+    LinkLost => "link_lost",
+    PeerFault => "peer_fault",
+    DeviceLost => "device_lost",
+    AlignmentTimeout => "alignment_timeout",
+});
+
+/// Which station sent a message.
+///
+/// ```
+/// assert_eq!(protocol::StationRole::Slave.as_str(), "slave");
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StationRole {
+    /// The master station (operator side).
+    Master,
+    /// The slave station (patient side).
+    Slave,
+}
+
+named_enum!(StationRole, "station role", {
+    Master => "master",
+    Slave => "slave",
+});
+
+/// How the redundant master uses its null space.
+///
+/// ```
+/// assert_eq!("tmi".parse::<protocol::NullSpaceMode>(), Ok(protocol::NullSpaceMode::Tmi));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NullSpaceMode {
+    /// Teleoperation manipulability index: match the master's ellipsoid to
+    /// the slave's.
+    #[default]
+    Tmi,
+    /// Maximise the master's own (Yoshikawa) manipulability.
+    Yoshikawa,
+    /// Rehabilitation mode.
+    Rehab,
+}
+
+named_enum!(NullSpaceMode, "null-space mode", {
+    Tmi => "tmi",
+    Yoshikawa => "yoshikawa",
+    Rehab => "rehab",
+});
+
+/// Master -> slave: the commanded end-effector motion in the task (= slave)
+/// frame, after scaling and registration.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Setpoint {
+    /// Sequence number, incremented per setpoint sent (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// Commanded end-effector position (x, y), m.
+    pub position_m: [f64; 2],
+    /// Commanded end-effector velocity (x, y), m/s.
+    pub velocity_mps: [f64; 2],
+    /// The operator has engaged teleoperation.
+    pub engaged: bool,
+    /// The clutch is pressed: the slave must stay where it is.
+    pub clutch: bool,
+    /// The master's state-machine state.
+    pub master_state: TeleopState,
+}
+
+/// Slave -> master: the slave's measured state, published every
+/// (decimated) control cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlaveState {
+    /// Sequence number, incremented per state sent (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// Joint positions, rad.
+    pub q_rad: JointVec,
+    /// Joint rates, rad/s.
+    pub qd_radps: JointVec,
+    /// Measured end-effector position (x, y), m.
+    pub ee_position_m: [f64; 2],
+    /// The slave's penalised velocity manipulability ellipsoid.
+    pub manipulability: Spd2,
+    /// The slave's state-machine state.
+    pub state: TeleopState,
+    /// `seq` of the last setpoint the slave applied; 0 = none yet.
+    pub last_applied_setpoint_seq: u64,
+    /// Why the slave is in Hold or Fault; `None` otherwise.
+    pub fault: Option<FaultReason>,
+}
+
+/// Both ways: a station's liveness and state, sent at a fixed rate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Heartbeat {
+    /// The sending station.
+    pub role: StationRole,
+    /// Sequence number, incremented per heartbeat sent (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// The sender's state-machine state.
+    pub state: TeleopState,
+    /// Why the sender is in Hold or Fault; `None` otherwise.
+    pub fault: Option<FaultReason>,
+}
+
+/// Operator -> master station (and, forwarded, the slave): a request to
+/// change state or mode.
+///
+/// ```
+/// use protocol::{NullSpaceMode, OperatorCommand};
+/// let c = OperatorCommand::SetNullSpaceMode(NullSpaceMode::Yoshikawa);
+/// assert_ne!(c, OperatorCommand::Engage);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OperatorCommand {
+    /// Start teleoperation (goes through Aligning).
+    Engage,
+    /// Stop teleoperation.
+    Disengage,
+    /// Press the clutch: the master moves freely, the slave stays.
+    ClutchPress,
+    /// Release the clutch: the offset is re-taken, nothing jumps.
+    ClutchRelease,
+    /// Clear a latched fault.
+    ResetFault,
+    /// Change the master's null-space behaviour.
+    SetNullSpaceMode(NullSpaceMode),
+}
+
+/// External master device -> master station: measured joint state of a real
+/// (or separately simulated) master robot.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceJointState {
+    /// Sequence number, incremented per sample (starts at 1).
+    pub seq: u64,
+    /// Sample time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// Joint positions, rad.
+    pub q_rad: JointVec,
+    /// Joint rates, rad/s.
+    pub qd_radps: JointVec,
+}
+
+/// Master station -> external master device: joint torques to apply.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceTorque {
+    /// Sequence number, incremented per command (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// Joint torques, N·m.
+    pub tau_nm: JointVec,
+    /// `false`: the device must not apply `tau_nm` (apply zero / brake).
+    pub enabled: bool,
+}
