@@ -1,1 +1,20 @@
-//! Station runtime: real-time loop, lock-free hand-over buffers, recorder, teleoperation state machine.
+//! Station runtime: the infrastructure that the master and slave stations share.
+//!
+//! - [`rt`]: a fixed-rate loop on absolute deadlines for a dedicated control thread, with
+//!   optional SCHED_FIFO, mlockall and CPU pinning.
+//! - [`handover`]: lock-free, allocation-free hand-over between the control thread and the
+//!   other threads (a latest-value triple buffer and a drop-counting SPSC ring).
+//! - [`teleop`]: the teleoperation state machine, clutch and watchdog, in pure code (time is
+//!   passed in, never read).
+//! - [`recorder`]: an MCAP writer (JSON messages with JSON schemas, which Foxglove plots
+//!   without plugins) on its own thread, flushed at least once a second.
+//! - [`stats`]: latency histograms and the `{p50, p99, max}` summaries.
+//!
+//! The control thread only ever touches [`rt`], [`handover`], [`teleop`] and [`stats`]: none of
+//! them allocate, block or do I/O in steady state. The recorder runs elsewhere.
+
+pub mod rt;
+pub mod stats;
+
+pub use rt::{LoopStats, RtLoop, RtSettings, StopFlag, Tick, apply_rt_settings};
+pub use stats::{LatencyHistogram, Percentiles};
