@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 /// m²/s² (per (rad/s)²).
 ///
 /// Every value of this type is finite and positive definite: the
-/// constructor checks `m00 > 0`, `m11 > 0` and `m00·m11 − m01² > 0`. A
+/// constructor checks `m00 > 0`, `m11 > 0` and `m00·m11 − m01² > 0` (and
+/// that this determinant does not overflow to infinity). A
 /// sender whose matrix may become singular (a robot at a singularity) should
 /// regularise it (add `ε·I`) before building the `Spd2`.
 ///

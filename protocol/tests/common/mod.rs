@@ -1,0 +1,121 @@
+//! Sample messages shared by the integration tests.
+
+#![allow(dead_code)]
+
+use protocol::{
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, Message, NullSpaceMode,
+    OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
+};
+
+/// A joint vector from a slice that is known to fit.
+pub fn jv(values: &[f64]) -> JointVec {
+    JointVec::from_slice(values).expect("sample joint vector fits")
+}
+
+pub fn setpoint() -> Setpoint {
+    Setpoint {
+        seq: 1,
+        sent_ns: 1_700_000_000_000_000_000,
+        position_m: [0.3, -0.125],
+        velocity_mps: [0.0, 0.05],
+        engaged: true,
+        clutch: false,
+        master_state: TeleopState::Enabled,
+    }
+}
+
+pub fn slave_state() -> SlaveState {
+    SlaveState {
+        seq: 42,
+        sent_ns: 1_700_000_000_000_500_000,
+        q_rad: jv(&[0.5, -0.25]),
+        qd_radps: jv(&[0.0, 1.0]),
+        ee_position_m: [0.3, 0.1],
+        manipulability: Spd2::new(0.04, 0.01, 0.09).expect("SPD sample"),
+        state: TeleopState::Enabled,
+        last_applied_setpoint_seq: 41,
+        fault: None,
+    }
+}
+
+pub fn slave_state_hold() -> SlaveState {
+    SlaveState {
+        seq: 300,
+        sent_ns: 5,
+        q_rad: JointVec::new(),
+        qd_radps: JointVec::new(),
+        ee_position_m: [-1.5, 2.0],
+        manipulability: Spd2::IDENTITY,
+        state: TeleopState::Hold,
+        last_applied_setpoint_seq: 0,
+        fault: Some(FaultReason::StaleSetpoint),
+    }
+}
+
+pub fn heartbeat_master() -> Heartbeat {
+    Heartbeat {
+        role: StationRole::Master,
+        seq: 7,
+        sent_ns: 1_700_000_000_000_000_000,
+        state: TeleopState::Aligning,
+        fault: None,
+    }
+}
+
+pub fn heartbeat_slave_fault() -> Heartbeat {
+    Heartbeat {
+        role: StationRole::Slave,
+        seq: 128,
+        sent_ns: 0,
+        state: TeleopState::Fault,
+        fault: Some(FaultReason::TrackingError),
+    }
+}
+
+pub fn device_joint_state() -> DeviceJointState {
+    DeviceJointState {
+        seq: 1000,
+        sent_ns: 1_700_000_000_123_456_789,
+        q_rad: jv(&[0.25, 0.5, -0.75, 1.0]),
+        qd_radps: jv(&[0.0, 0.0, 0.125, -0.125]),
+    }
+}
+
+pub fn device_torque() -> DeviceTorque {
+    DeviceTorque {
+        seq: 1001,
+        sent_ns: 1_700_000_000_124_456_789,
+        tau_nm: jv(&[0.5, -0.5, 0.0, 2.0]),
+        enabled: false,
+    }
+}
+
+/// One named sample of every message kind (and every operator command).
+pub fn samples() -> Vec<(&'static str, Message)> {
+    vec![
+        ("setpoint", setpoint().into()),
+        ("slave_state", slave_state().into()),
+        ("slave_state_hold", slave_state_hold().into()),
+        ("heartbeat_master", heartbeat_master().into()),
+        ("heartbeat_slave_fault", heartbeat_slave_fault().into()),
+        ("cmd_engage", OperatorCommand::Engage.into()),
+        ("cmd_disengage", OperatorCommand::Disengage.into()),
+        ("cmd_clutch_press", OperatorCommand::ClutchPress.into()),
+        ("cmd_clutch_release", OperatorCommand::ClutchRelease.into()),
+        ("cmd_reset_fault", OperatorCommand::ResetFault.into()),
+        (
+            "cmd_mode_tmi",
+            OperatorCommand::SetNullSpaceMode(NullSpaceMode::Tmi).into(),
+        ),
+        (
+            "cmd_mode_yoshikawa",
+            OperatorCommand::SetNullSpaceMode(NullSpaceMode::Yoshikawa).into(),
+        ),
+        (
+            "cmd_mode_rehab",
+            OperatorCommand::SetNullSpaceMode(NullSpaceMode::Rehab).into(),
+        ),
+        ("device_joint_state", device_joint_state().into()),
+        ("device_torque", device_torque().into()),
+    ]
+}

@@ -1,0 +1,416 @@
+//! Each way `decode` must reject bytes, and `encode` must refuse to send.
+
+mod common;
+
+use common::jv;
+use protocol::{
+    DecodeError, EncodeError, HEADER_LEN, JointVec, MAX_MESSAGE_LEN, Message, MessageKind,
+    OperatorCommand, PROTOCOL_VERSION, Setpoint, SlaveState, Spd2, decode, decode_as, encode,
+    encode_to_vec,
+};
+
+/// A float with a distinctive bit pattern, to find a field in the encoding.
+const SENTINEL: f64 = 1234.567_890_123;
+
+fn bytes_of(message: &Message) -> Vec<u8> {
+    encode_to_vec(message).expect("sample encodes")
+}
+
+/// Offset of the only occurrence of `SENTINEL` in `bytes`.
+fn sentinel_offset(bytes: &[u8]) -> usize {
+    let pat = SENTINEL.to_le_bytes();
+    let hits: Vec<usize> = (0..bytes.len().saturating_sub(7))
+        .filter(|&i| bytes[i..i + 8] == pat)
+        .collect();
+    assert_eq!(hits.len(), 1, "sentinel must occur exactly once");
+    hits[0]
+}
+
+/// `bytes` with the sentinel float replaced by `value`.
+fn patch(bytes: &[u8], value: f64) -> Vec<u8> {
+    let at = sentinel_offset(bytes);
+    let mut out = bytes.to_vec();
+    out[at..at + 8].copy_from_slice(&value.to_le_bytes());
+    out
+}
+
+/// Every float field of every message kind, each as a message whose only
+/// occurrence of `SENTINEL` is in that field, with the field's name.
+fn sentinel_messages() -> Vec<(&'static str, Message)> {
+    let mut out: Vec<(&'static str, Message)> = Vec::new();
+    for i in 0..2 {
+        let mut m = common::setpoint();
+        m.position_m[i] = SENTINEL;
+        out.push(("position_m", m.into()));
+        let mut m = common::setpoint();
+        m.velocity_mps[i] = SENTINEL;
+        out.push(("velocity_mps", m.into()));
+        let mut m = common::slave_state();
+        m.ee_position_m[i] = SENTINEL;
+        out.push(("ee_position_m", m.into()));
+    }
+    for i in 0..JointVec::CAPACITY {
+        let mut full = jv(&[0.0; JointVec::CAPACITY]);
+        full.as_mut_slice()[i] = SENTINEL;
+        let mut m = common::slave_state();
+        m.q_rad = full;
+        out.push(("q_rad", m.into()));
+        let mut m = common::slave_state();
+        m.qd_radps = full;
+        out.push(("qd_radps", m.into()));
+        let mut m = common::device_joint_state();
+        m.q_rad = full;
+        out.push(("q_rad", m.into()));
+        let mut m = common::device_joint_state();
+        m.qd_radps = full;
+        out.push(("qd_radps", m.into()));
+        let mut m = common::device_torque();
+        m.tau_nm = full;
+        out.push(("tau_nm", m.into()));
+    }
+    for spd in [
+        Spd2::new(SENTINEL, 0.0, 1.0),
+        Spd2::new(1.0e4, SENTINEL, 1.0e4),
+        Spd2::new(1.0, 0.0, SENTINEL),
+    ] {
+        let mut m = common::slave_state();
+        m.manipulability = spd.expect("SPD sentinel matrix");
+        out.push(("manipulability", m.into()));
+    }
+    out
+}
+
+#[test]
+fn sentinel_messages_are_valid() {
+    for (field, m) in sentinel_messages() {
+        let bytes = bytes_of(&m);
+        sentinel_offset(&bytes);
+        assert_eq!(decode(&bytes), Ok(m), "{field}");
+    }
+}
+
+#[test]
+fn non_finite_in_each_float_field_is_rejected() {
+    for (field, m) in sentinel_messages() {
+        let bytes = bytes_of(&m);
+        for bad in [f64::NAN, -f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(
+                decode(&patch(&bytes, bad)),
+                Err(DecodeError::NonFinite {
+                    kind: m.kind(),
+                    field
+                }),
+                "{field} = {bad}"
+            );
+        }
+        // A NaN with an unusual payload is still a NaN.
+        let odd_nan = f64::from_bits(0x7ff0_0000_0000_0001);
+        assert!(matches!(
+            decode(&patch(&bytes, odd_nan)),
+            Err(DecodeError::NonFinite { .. })
+        ));
+    }
+}
+
+#[test]
+fn encode_refuses_non_finite_fields() {
+    let mut sp = common::setpoint();
+    sp.velocity_mps[1] = f64::NAN;
+    assert_eq!(
+        encode_to_vec(&sp.into()),
+        Err(EncodeError::NonFinite {
+            kind: MessageKind::Setpoint,
+            field: "velocity_mps"
+        })
+    );
+    let mut st = common::slave_state();
+    st.qd_radps.as_mut_slice()[0] = f64::INFINITY;
+    assert_eq!(
+        encode_to_vec(&st.into()),
+        Err(EncodeError::NonFinite {
+            kind: MessageKind::SlaveState,
+            field: "qd_radps"
+        })
+    );
+    let mut t = common::device_torque();
+    t.tau_nm.as_mut_slice()[3] = f64::NEG_INFINITY;
+    assert!(matches!(
+        encode_to_vec(&t.into()),
+        Err(EncodeError::NonFinite {
+            field: "tau_nm",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn non_spd_matrix_is_rejected() {
+    let not_spd = DecodeError::NotSpd {
+        kind: MessageKind::SlaveState,
+        field: "manipulability",
+    };
+    // Diagonal entries: zero or negative.
+    let m00 = bytes_of(&sentinel_messages()[sentinel_messages().len() - 3].1);
+    let m11 = bytes_of(&sentinel_messages()[sentinel_messages().len() - 1].1);
+    for bad in [0.0, -0.0, -1.0, -1.0e300] {
+        assert_eq!(decode(&patch(&m00, bad)), Err(not_spd), "m00 = {bad}");
+        assert_eq!(decode(&patch(&m11, bad)), Err(not_spd), "m11 = {bad}");
+    }
+    // Off-diagonal large enough to make the determinant <= 0 (= 0 included).
+    let m01 = bytes_of(&sentinel_messages()[sentinel_messages().len() - 2].1);
+    for bad in [1.0e4, -1.0e4, 2.0e4, 1.0e300] {
+        assert_eq!(decode(&patch(&m01, bad)), Err(not_spd), "m01 = {bad}");
+    }
+    // Entries so large that the determinant overflows to infinity.
+    assert_eq!(
+        Spd2::new(1.0e300, 0.0, 1.0e300),
+        Err(protocol::SpdError::NotPositiveDefinite)
+    );
+}
+
+#[test]
+fn wrong_version_is_rejected_for_every_other_version_byte() {
+    for (name, m) in common::samples() {
+        let mut bytes = bytes_of(&m);
+        for v in (0..=u8::MAX).filter(|&v| v != PROTOCOL_VERSION) {
+            bytes[0] = v;
+            assert_eq!(
+                decode(&bytes),
+                Err(DecodeError::UnsupportedVersion {
+                    found: v,
+                    supported: PROTOCOL_VERSION
+                }),
+                "{name}"
+            );
+        }
+    }
+    // Even a lone wrong version byte says "version", not "truncated".
+    assert!(matches!(
+        decode(&[2]),
+        Err(DecodeError::UnsupportedVersion { found: 2, .. })
+    ));
+}
+
+#[test]
+fn unknown_kind_is_rejected() {
+    let known: Vec<u8> = MessageKind::ALL.iter().map(|k| k.tag()).collect();
+    for tag in (0..=u8::MAX).filter(|t| !known.contains(t)) {
+        assert_eq!(
+            decode(&[PROTOCOL_VERSION, tag, 0, 0, 0]),
+            Err(DecodeError::UnknownKind { tag })
+        );
+    }
+}
+
+#[test]
+fn trailing_bytes_are_rejected() {
+    for (name, m) in common::samples() {
+        for extra in [1usize, 2, 9, 64] {
+            let mut bytes = bytes_of(&m);
+            bytes.extend(std::iter::repeat_n(0u8, extra));
+            assert_eq!(
+                decode(&bytes),
+                Err(DecodeError::TrailingBytes {
+                    kind: m.kind(),
+                    extra
+                }),
+                "{name} + {extra}"
+            );
+        }
+    }
+}
+
+#[test]
+fn truncation_at_every_length_is_rejected() {
+    for (name, m) in common::samples().into_iter().chain(sentinel_messages()) {
+        let bytes = bytes_of(&m);
+        for len in 0..bytes.len() {
+            assert_eq!(
+                decode(&bytes[..len]),
+                Err(DecodeError::Truncated { len }),
+                "{name} cut at {len} of {}",
+                bytes.len()
+            );
+        }
+    }
+}
+
+/// Re-declares a joint vector of 8 sentinel-marked values as holding `n`,
+/// appending the extra values.
+fn over_capacity(bytes: &[u8], n: usize) -> Vec<u8> {
+    let first = sentinel_offset(bytes);
+    let len_at = first - 1;
+    assert_eq!(bytes[len_at], 8, "length byte precedes the first value");
+    let mut out = bytes[..len_at].to_vec();
+    assert!(n < 128, "one-byte varint");
+    out.push(u8::try_from(n).expect("small"));
+    out.extend_from_slice(&bytes[first..first + 8 * 8]);
+    for _ in 8..n {
+        out.extend_from_slice(&0.5f64.to_le_bytes());
+    }
+    out.extend_from_slice(&bytes[first + 8 * 8..]);
+    out
+}
+
+#[test]
+fn over_capacity_joint_vectors_are_rejected() {
+    let mut marked = jv(&[0.0; 8]);
+    marked.as_mut_slice()[0] = SENTINEL;
+    let mut cases: Vec<(&'static str, Message)> = Vec::new();
+    let mut st = common::slave_state();
+    st.q_rad = marked;
+    cases.push(("q_rad", st.into()));
+    let mut st = common::slave_state();
+    st.qd_radps = marked;
+    cases.push(("qd_radps", st.into()));
+    let mut d = common::device_joint_state();
+    d.q_rad = marked;
+    cases.push(("q_rad", d.into()));
+    let mut d = common::device_joint_state();
+    d.qd_radps = marked;
+    cases.push(("qd_radps", d.into()));
+    let mut t = common::device_torque();
+    t.tau_nm = marked;
+    cases.push(("tau_nm", t.into()));
+
+    for (field, m) in cases {
+        let bytes = bytes_of(&m);
+        // Sanity: 8 entries is fine.
+        assert_eq!(decode(&bytes), Ok(m));
+        for n in [9usize, 16, 100] {
+            assert_eq!(
+                decode(&over_capacity(&bytes, n)),
+                Err(DecodeError::CapacityExceeded {
+                    kind: m.kind(),
+                    field,
+                    len: n,
+                    capacity: JointVec::CAPACITY
+                }),
+                "{field} with {n} entries"
+            );
+        }
+    }
+}
+
+#[test]
+fn huge_declared_joint_vector_length_is_truncation_not_a_hang() {
+    // DeviceTorque: seq=1, sent_ns=1, tau length = u64::MAX as a varint.
+    let mut bytes = vec![PROTOCOL_VERSION, MessageKind::DeviceTorque.tag(), 1, 1];
+    bytes.extend_from_slice(&[0xff; 9]);
+    bytes.push(0x01);
+    bytes.extend_from_slice(&[0u8; 40]);
+    assert!(matches!(
+        decode(&bytes),
+        Err(DecodeError::Truncated { .. } | DecodeError::Malformed { .. })
+    ));
+}
+
+#[test]
+fn malformed_bodies_are_rejected() {
+    let cases: &[(&str, &[u8], MessageKind)] = &[
+        // OperatorCommand variant 6 does not exist.
+        ("command variant", &[1, 4, 6], MessageKind::OperatorCommand),
+        // NullSpaceMode variant 3 does not exist.
+        ("null-space mode", &[1, 4, 5, 3], MessageKind::OperatorCommand),
+        // Heartbeat with role 2.
+        ("station role", &[1, 3, 2, 0, 0, 0, 0], MessageKind::Heartbeat),
+        // Heartbeat with state 5.
+        ("teleop state", &[1, 3, 0, 0, 0, 5, 0], MessageKind::Heartbeat),
+        // Heartbeat with Option tag 2.
+        ("option tag", &[1, 3, 0, 0, 0, 0, 2], MessageKind::Heartbeat),
+        // Heartbeat with fault reason 200 (two-byte varint c8 01).
+        (
+            "fault reason",
+            &[1, 3, 0, 0, 0, 4, 1, 0xc8, 0x01],
+            MessageKind::Heartbeat,
+        ),
+        // Varint seq longer than 10 bytes.
+        (
+            "varint overflow",
+            &[1, 3, 0, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01, 0, 0, 0],
+            MessageKind::Heartbeat,
+        ),
+    ];
+    for (what, bytes, kind) in cases {
+        assert_eq!(
+            decode(bytes),
+            Err(DecodeError::Malformed { kind: *kind }),
+            "{what}"
+        );
+    }
+    // Setpoint with `engaged` = 2 (bools are 0 or 1).
+    let mut bytes = bytes_of(&common::setpoint().into());
+    let n = bytes.len();
+    bytes[n - 3] = 2;
+    assert_eq!(
+        decode(&bytes),
+        Err(DecodeError::Malformed {
+            kind: MessageKind::Setpoint
+        })
+    );
+}
+
+#[test]
+fn decode_as_checks_the_kind() {
+    let bytes = bytes_of(&common::setpoint().into());
+    assert_eq!(decode_as::<Setpoint>(&bytes), Ok(common::setpoint()));
+    assert_eq!(
+        decode_as::<SlaveState>(&bytes),
+        Err(DecodeError::UnexpectedKind {
+            expected: MessageKind::SlaveState,
+            found: MessageKind::Setpoint
+        })
+    );
+    // Errors of the bytes themselves come first.
+    assert_eq!(
+        decode_as::<OperatorCommand>(&bytes[..3]),
+        Err(DecodeError::Truncated { len: 3 })
+    );
+}
+
+#[test]
+fn encode_reports_a_too_small_buffer_at_every_size() {
+    for (name, m) in common::samples() {
+        let needed = bytes_of(&m).len();
+        for cap in 0..needed {
+            let mut buf = vec![0u8; cap];
+            assert_eq!(
+                encode(&m, &mut buf),
+                Err(EncodeError::BufferTooSmall {
+                    kind: m.kind(),
+                    capacity: cap
+                }),
+                "{name} into {cap} bytes"
+            );
+        }
+        let mut buf = vec![0u8; needed];
+        assert_eq!(encode(&m, &mut buf), Ok(needed));
+    }
+}
+
+#[test]
+fn largest_messages_fit_max_message_len() {
+    let full = jv(&[-f64::MAX; JointVec::CAPACITY]);
+    let mut st = common::slave_state();
+    st.seq = u64::MAX;
+    st.sent_ns = u64::MAX;
+    st.last_applied_setpoint_seq = u64::MAX;
+    st.q_rad = full;
+    st.qd_radps = full;
+    st.fault = Some(protocol::FaultReason::AlignmentTimeout);
+    let mut d = common::device_joint_state();
+    d.seq = u64::MAX;
+    d.sent_ns = u64::MAX;
+    d.q_rad = full;
+    d.qd_radps = full;
+    let mut t = common::device_torque();
+    t.seq = u64::MAX;
+    t.sent_ns = u64::MAX;
+    t.tau_nm = full;
+    for m in [st.into(), d.into(), t.into()] {
+        let mut buf = [0u8; MAX_MESSAGE_LEN];
+        let n = encode(&m, &mut buf).expect("fits MAX_MESSAGE_LEN");
+        assert!(n > HEADER_LEN);
+        assert_eq!(decode(&buf[..n]), Ok(m));
+    }
+}

@@ -1,0 +1,100 @@
+//! Golden wire-format vectors for protocol version 1.
+//!
+//! These bytes are what a peer built from another commit puts on the wire.
+//! If one of these tests fails, a protocol migration is genuinely required
+//! (bump `PROTOCOL_VERSION` and follow the versioning policy in the crate
+//! docs), not that the vector needs updating. Only *add* vectors here, for
+//! new variants or new message kinds.
+//!
+//! Layout reminder: `[version][kind]` then the fields in order; u64 as
+//! LEB128 varints, f64 as 8 bytes little endian, joint vectors as a varint
+//! length then the values, enums as a varint variant index, `Option` as a
+//! `0`/`1` byte.
+
+mod common;
+
+use protocol::{PROTOCOL_VERSION, decode, encode_to_vec};
+
+/// (sample name in `common::samples()`, pinned hex encoding).
+const VECTORS: &[(&str, &str)] = &[
+    (
+        "setpoint",
+        // 01 01 | seq=1 | sent_ns varint (9 bytes) | x=0.3 | y=-0.125 | vx=0 | vy=0.05
+        // | engaged=1 | clutch=0 | master_state=enabled(2)
+        "0101018080a8b1e39fe7cb17333333333333d33f000000000000c0bf00000000000000009a9999999999a93f010002",
+    ),
+    (
+        "slave_state",
+        "01022aa0c2c6b1e39fe7cb1702000000000000e03f000000000000d0bf020000000000000000000000000000f03f333333333333d33f9a9999999999b93f7b14ae47e17aa43f7b14ae47e17a843f0ad7a3703d0ab73f022900",
+    ),
+    (
+        "slave_state_hold",
+        // ... | state=hold(3) | last_applied=0 | fault=Some(stale_setpoint(4))
+        "0102ac02050000000000000000f8bf0000000000000040000000000000f03f0000000000000000000000000000f03f03000104",
+    ),
+    ("heartbeat_master", "010300078080a8b1e39fe7cb170100"),
+    (
+        "heartbeat_slave_fault",
+        // 01 03 | role=slave(1) | seq=128 (80 01) | sent_ns=0 | fault state(4) | Some(tracking_error(0))
+        "010301800100040100",
+    ),
+    ("cmd_engage", "010400"),
+    ("cmd_disengage", "010401"),
+    ("cmd_clutch_press", "010402"),
+    ("cmd_clutch_release", "010403"),
+    ("cmd_reset_fault", "010404"),
+    ("cmd_mode_tmi", "01040500"),
+    ("cmd_mode_yoshikawa", "01040501"),
+    ("cmd_mode_rehab", "01040502"),
+    (
+        "device_joint_state",
+        "0105e807959a97ece39fe7cb1704000000000000d03f000000000000e03f000000000000e8bf000000000000f03f0400000000000000000000000000000000000000000000c03f000000000000c0bf",
+    ),
+    (
+        "device_torque",
+        "0106e907d59ed4ece39fe7cb1704000000000000e03f000000000000e0bf0000000000000000000000000000004000",
+    ),
+];
+
+#[test]
+fn protocol_version_is_pinned() {
+    assert_eq!(
+        PROTOCOL_VERSION, 1,
+        "a version bump needs a new set of golden vectors next to these"
+    );
+}
+
+#[test]
+fn every_sample_has_a_vector() {
+    let samples = common::samples();
+    assert_eq!(samples.len(), VECTORS.len());
+    for ((name, _), (vname, _)) in samples.iter().zip(VECTORS) {
+        assert_eq!(name, vname);
+    }
+}
+
+#[test]
+fn encoding_matches_golden_vectors() {
+    for ((name, message), (_, hex)) in common::samples().iter().zip(VECTORS) {
+        let bytes = encode_to_vec(message).expect("sample encodes");
+        assert_eq!(
+            hex::encode(&bytes),
+            *hex,
+            "wire format of `{name}` changed: a protocol migration is required, \
+             do not update the vector"
+        );
+    }
+}
+
+#[test]
+fn golden_vectors_decode_to_samples() {
+    for ((name, message), (_, hex)) in common::samples().iter().zip(VECTORS) {
+        let bytes = hex::decode(hex).expect("valid hex");
+        assert_eq!(
+            decode(&bytes).as_ref(),
+            Ok(message),
+            "golden vector `{name}` no longer decodes to its message: a protocol migration is \
+             required, do not update the vector"
+        );
+    }
+}
