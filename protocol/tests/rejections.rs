@@ -10,7 +10,7 @@ use protocol::{
 };
 
 /// A float with a distinctive bit pattern, to find a field in the encoding.
-const SENTINEL: f64 = 1234.567_890_123;
+const SENTINEL: f64 = 1_234.567_890_123;
 
 fn bytes_of(message: &Message) -> Vec<u8> {
     encode_to_vec(message).expect("sample encodes")
@@ -311,11 +311,23 @@ fn malformed_bodies_are_rejected() {
         // OperatorCommand variant 6 does not exist.
         ("command variant", &[1, 4, 6], MessageKind::OperatorCommand),
         // NullSpaceMode variant 3 does not exist.
-        ("null-space mode", &[1, 4, 5, 3], MessageKind::OperatorCommand),
+        (
+            "null-space mode",
+            &[1, 4, 5, 3],
+            MessageKind::OperatorCommand,
+        ),
         // Heartbeat with role 2.
-        ("station role", &[1, 3, 2, 0, 0, 0, 0], MessageKind::Heartbeat),
+        (
+            "station role",
+            &[1, 3, 2, 0, 0, 0, 0],
+            MessageKind::Heartbeat,
+        ),
         // Heartbeat with state 5.
-        ("teleop state", &[1, 3, 0, 0, 0, 5, 0], MessageKind::Heartbeat),
+        (
+            "teleop state",
+            &[1, 3, 0, 0, 0, 5, 0],
+            MessageKind::Heartbeat,
+        ),
         // Heartbeat with Option tag 2.
         ("option tag", &[1, 3, 0, 0, 0, 0, 2], MessageKind::Heartbeat),
         // Heartbeat with fault reason 200 (two-byte varint c8 01).
@@ -327,7 +339,9 @@ fn malformed_bodies_are_rejected() {
         // Varint seq longer than 10 bytes.
         (
             "varint overflow",
-            &[1, 3, 0, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01, 0, 0, 0],
+            &[
+                1, 3, 0, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01, 0, 0, 0,
+            ],
             MessageKind::Heartbeat,
         ),
     ];

@@ -1,0 +1,108 @@
+//! Enum variants are encoded by index: these tests pin the order and the
+//! text names, so a reordered or renamed variant fails here. Append new
+//! variants at the end (and here), never reorder.
+
+use protocol::{
+    FaultReason, Heartbeat, Message, MessageKind, NullSpaceMode, OperatorCommand, StationRole,
+    TeleopState, encode_to_vec,
+};
+
+#[test]
+fn teleop_state_order_and_names_are_pinned() {
+    let names: Vec<&str> = TeleopState::ALL.iter().map(|s| s.as_str()).collect();
+    assert_eq!(names, ["disabled", "aligning", "enabled", "hold", "fault"]);
+}
+
+#[test]
+fn fault_reason_order_and_names_are_pinned() {
+    let names: Vec<&str> = FaultReason::ALL.iter().map(|s| s.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "tracking_error",
+            "joint_limit",
+            "velocity_limit",
+            "non_finite",
+            "stale_setpoint",
+            "stale_slave_state",
+            "link_lost",
+            "peer_fault",
+            "device_lost",
+            "alignment_timeout",
+        ]
+    );
+}
+
+#[test]
+fn small_enums_are_pinned() {
+    let roles: Vec<&str> = StationRole::ALL.iter().map(|s| s.as_str()).collect();
+    assert_eq!(roles, ["master", "slave"]);
+    let modes: Vec<&str> = NullSpaceMode::ALL.iter().map(|s| s.as_str()).collect();
+    assert_eq!(modes, ["tmi", "yoshikawa", "rehab"]);
+    let kinds: Vec<(u8, &str)> = MessageKind::ALL
+        .iter()
+        .map(|k| (k.tag(), k.as_str()))
+        .collect();
+    assert_eq!(
+        kinds,
+        [
+            (1, "setpoint"),
+            (2, "slave_state"),
+            (3, "heartbeat"),
+            (4, "operator_command"),
+            (5, "device_joint_state"),
+            (6, "device_torque"),
+        ]
+    );
+}
+
+#[test]
+fn wire_index_is_declaration_order() {
+    for (i, &state) in TeleopState::ALL.iter().enumerate() {
+        for (j, &reason) in FaultReason::ALL.iter().enumerate() {
+            let hb = Heartbeat {
+                role: StationRole::Slave,
+                seq: 0,
+                sent_ns: 0,
+                state,
+                fault: Some(reason),
+            };
+            let bytes = encode_to_vec(&Message::from(hb)).expect("valid");
+            // [ver][kind][role][seq][sent_ns][state][some][reason]
+            assert_eq!(
+                bytes[2..],
+                [
+                    1,
+                    0,
+                    0,
+                    u8::try_from(i).expect("small"),
+                    1,
+                    u8::try_from(j).expect("small")
+                ]
+            );
+        }
+    }
+    for (i, &mode) in NullSpaceMode::ALL.iter().enumerate() {
+        let bytes = encode_to_vec(&OperatorCommand::SetNullSpaceMode(mode).into()).expect("valid");
+        assert_eq!(bytes[2..], [5, u8::try_from(i).expect("small")]);
+    }
+}
+
+#[test]
+fn names_parse_back() {
+    for s in TeleopState::ALL {
+        assert_eq!(s.as_str().parse::<TeleopState>(), Ok(*s));
+        assert_eq!(s.to_string(), s.as_str());
+    }
+    for r in FaultReason::ALL {
+        assert_eq!(r.as_str().parse::<FaultReason>(), Ok(*r));
+    }
+    for r in StationRole::ALL {
+        assert_eq!(r.as_str().parse::<StationRole>(), Ok(*r));
+    }
+    for m in NullSpaceMode::ALL {
+        assert_eq!(m.as_str().parse::<NullSpaceMode>(), Ok(*m));
+    }
+    assert!("Enabled".parse::<TeleopState>().is_err());
+    assert!("".parse::<NullSpaceMode>().is_err());
+}

@@ -1,0 +1,242 @@
+//! Property tests: every valid message round-trips bit for bit, and no
+//! input, random or mutated, makes `decode` panic.
+
+mod common;
+
+use proptest::prelude::*;
+use protocol::{
+    DecodeError, DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, MAX_MESSAGE_LEN,
+    Message, NullSpaceMode, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
+    decode, encode, encode_to_vec,
+};
+
+fn finite() -> impl Strategy<Value = f64> {
+    use proptest::num::f64 as f;
+    f::POSITIVE | f::NEGATIVE | f::NORMAL | f::SUBNORMAL | f::ZERO
+}
+
+fn pair() -> impl Strategy<Value = [f64; 2]> {
+    [finite(), finite()]
+}
+
+fn joints() -> impl Strategy<Value = JointVec> {
+    prop::collection::vec(finite(), 0..=JointVec::CAPACITY)
+        .prop_map(|v| JointVec::from_slice(&v).expect("length within capacity"))
+}
+
+/// SPD as `L Lᵀ` with a positive diagonal for `L`, keeping the few whose
+/// rounded determinant is not positive out.
+fn spd() -> impl Strategy<Value = Spd2> {
+    (1.0e-3..1.0e3f64, -1.0e3..1.0e3f64, 1.0e-3..1.0e3f64)
+        .prop_filter_map("rounded to non-SPD", |(a, b, c)| {
+            Spd2::new(a * a, a * b, b * b + c * c).ok()
+        })
+}
+
+fn state() -> impl Strategy<Value = TeleopState> {
+    prop::sample::select(TeleopState::ALL)
+}
+
+fn fault() -> impl Strategy<Value = Option<FaultReason>> {
+    prop::option::of(prop::sample::select(FaultReason::ALL))
+}
+
+fn setpoint() -> impl Strategy<Value = Setpoint> {
+    (
+        any::<u64>(),
+        any::<u64>(),
+        pair(),
+        pair(),
+        any::<bool>(),
+        any::<bool>(),
+        state(),
+    )
+        .prop_map(
+            |(seq, sent_ns, position_m, velocity_mps, engaged, clutch, master_state)| Setpoint {
+                seq,
+                sent_ns,
+                position_m,
+                velocity_mps,
+                engaged,
+                clutch,
+                master_state,
+            },
+        )
+}
+
+fn slave_state() -> impl Strategy<Value = SlaveState> {
+    (
+        (any::<u64>(), any::<u64>(), joints(), joints()),
+        (pair(), spd(), state(), any::<u64>(), fault()),
+    )
+        .prop_map(
+            |(
+                (seq, sent_ns, q_rad, qd_radps),
+                (ee_position_m, manipulability, state, last_applied_setpoint_seq, fault),
+            )| SlaveState {
+                seq,
+                sent_ns,
+                q_rad,
+                qd_radps,
+                ee_position_m,
+                manipulability,
+                state,
+                last_applied_setpoint_seq,
+                fault,
+            },
+        )
+}
+
+fn heartbeat() -> impl Strategy<Value = Heartbeat> {
+    (
+        prop::sample::select(StationRole::ALL),
+        any::<u64>(),
+        any::<u64>(),
+        state(),
+        fault(),
+    )
+        .prop_map(|(role, seq, sent_ns, state, fault)| Heartbeat {
+            role,
+            seq,
+            sent_ns,
+            state,
+            fault,
+        })
+}
+
+fn command() -> impl Strategy<Value = OperatorCommand> {
+    prop_oneof![
+        Just(OperatorCommand::Engage),
+        Just(OperatorCommand::Disengage),
+        Just(OperatorCommand::ClutchPress),
+        Just(OperatorCommand::ClutchRelease),
+        Just(OperatorCommand::ResetFault),
+        prop::sample::select(NullSpaceMode::ALL).prop_map(OperatorCommand::SetNullSpaceMode),
+    ]
+}
+
+fn device_joint_state() -> impl Strategy<Value = DeviceJointState> {
+    (any::<u64>(), any::<u64>(), joints(), joints()).prop_map(|(seq, sent_ns, q_rad, qd_radps)| {
+        DeviceJointState {
+            seq,
+            sent_ns,
+            q_rad,
+            qd_radps,
+        }
+    })
+}
+
+fn device_torque() -> impl Strategy<Value = DeviceTorque> {
+    (any::<u64>(), any::<u64>(), joints(), any::<bool>()).prop_map(
+        |(seq, sent_ns, tau_nm, enabled)| DeviceTorque {
+            seq,
+            sent_ns,
+            tau_nm,
+            enabled,
+        },
+    )
+}
+
+fn message() -> impl Strategy<Value = Message> {
+    prop_oneof![
+        setpoint().prop_map(Message::from),
+        slave_state().prop_map(Message::from),
+        heartbeat().prop_map(Message::from),
+        command().prop_map(Message::from),
+        device_joint_state().prop_map(Message::from),
+        device_torque().prop_map(Message::from),
+    ]
+}
+
+/// Bitwise equality of every float (so -0.0 and NaN payloads would count).
+fn same_bits(a: &Message, b: &Message) -> bool {
+    encode_to_vec(a).ok() == encode_to_vec(b).ok() && a == b
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
+
+    #[test]
+    fn every_valid_message_round_trips(m in message()) {
+        let mut buf = [0u8; MAX_MESSAGE_LEN];
+        let n = encode(&m, &mut buf).expect("valid message encodes");
+        let back = decode(&buf[..n]).expect("own encoding decodes");
+        prop_assert!(same_bits(&m, &back), "{m:?} came back as {back:?}");
+        prop_assert_eq!(encode_to_vec(&back).expect("re-encodes"), buf[..n].to_vec());
+    }
+
+    #[test]
+    fn every_strict_prefix_is_truncation(m in message()) {
+        let bytes = encode_to_vec(&m).expect("valid message encodes");
+        for len in 0..bytes.len() {
+            prop_assert_eq!(decode(&bytes[..len]), Err(DecodeError::Truncated { len }));
+        }
+    }
+
+    #[test]
+    fn any_extra_bytes_are_rejected(m in message(), extra in prop::collection::vec(any::<u8>(), 1..32)) {
+        let mut bytes = encode_to_vec(&m).expect("valid message encodes");
+        bytes.extend_from_slice(&extra);
+        prop_assert_eq!(
+            decode(&bytes),
+            Err(DecodeError::TrailingBytes { kind: m.kind(), extra: extra.len() })
+        );
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..400)) {
+        if let Ok(m) = decode(&bytes) {
+            // Whatever decodes is valid: it can be sent again.
+            prop_assert!(encode_to_vec(&m).is_ok());
+        }
+    }
+
+    #[test]
+    fn arbitrary_bodies_behind_a_valid_header_never_panic(
+        tag in 0u8..8,
+        body in prop::collection::vec(any::<u8>(), 0..300),
+    ) {
+        let mut bytes = vec![protocol::PROTOCOL_VERSION, tag];
+        bytes.extend_from_slice(&body);
+        if let Ok(m) = decode(&bytes) {
+            prop_assert!(encode_to_vec(&m).is_ok());
+        }
+    }
+
+    #[test]
+    fn mutated_messages_never_panic(
+        m in message(),
+        flips in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6),
+    ) {
+        let mut bytes = encode_to_vec(&m).expect("valid message encodes");
+        for (at, value) in flips {
+            let i = at.index(bytes.len());
+            bytes[i] = value;
+        }
+        if let Ok(back) = decode(&bytes) {
+            prop_assert!(encode_to_vec(&back).is_ok());
+        }
+    }
+}
+
+#[test]
+fn samples_round_trip() {
+    for (name, m) in common::samples() {
+        let bytes = encode_to_vec(&m).expect("sample encodes");
+        assert_eq!(decode(&bytes), Ok(m), "{name}");
+    }
+}
+
+#[test]
+fn negative_zero_and_subnormals_survive() {
+    let mut sp = common::setpoint();
+    sp.position_m = [-0.0, f64::MIN_POSITIVE / 2.0];
+    sp.velocity_mps = [f64::MAX, -f64::MAX];
+    let back = decode(&encode_to_vec(&sp.into()).expect("finite")).expect("decodes");
+    let Message::Setpoint(back) = back else {
+        panic!("kind changed");
+    };
+    assert_eq!(back.position_m[0].to_bits(), (-0.0f64).to_bits());
+    assert_eq!(back.position_m[1], f64::MIN_POSITIVE / 2.0);
+    assert_eq!(back.velocity_mps, [f64::MAX, -f64::MAX]);
+}
