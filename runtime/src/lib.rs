@@ -13,8 +13,14 @@
 //! The control thread only ever touches [`rt`], [`handover`], [`teleop`] and [`stats`]: none of
 //! them allocate, block or do I/O in steady state. The recorder runs elsewhere.
 
+pub mod handover;
 pub mod rt;
 pub mod stats;
+pub mod teleop;
 
 pub use rt::{LoopStats, RtLoop, RtSettings, StopFlag, Tick, apply_rt_settings};
 pub use stats::{LatencyHistogram, Percentiles};
+pub use teleop::{
+    Clutch, LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition,
+    TransitionReason, Watchdog,
+};

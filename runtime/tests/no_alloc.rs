@@ -1,0 +1,204 @@
+//! The control-thread path must not allocate in steady state: the teleop state machine, the
+//! clutch, the watchdog, the latest-value buffer, the event ring, the latency histogram and the
+//! loop itself. A counting global allocator counts allocations made by the current thread while
+//! counting is switched on (other test threads do not disturb it).
+#![allow(clippy::unwrap_used)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use station_runtime::handover::{latest, ring};
+use station_runtime::rt::RtLoop;
+use station_runtime::stats::LatencyHistogram;
+use station_runtime::teleop::{
+    Clutch, TeleopConfig, TeleopInput, TeleopMachine, Transition, Watchdog,
+};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn note() {
+    // `try_with`: the thread-local may be gone during thread teardown.
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: every call forwards to the system allocator unchanged; counting only touches an
+// atomic and a const-initialised thread-local, neither of which allocates.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Runs `f` with counting on for this thread and returns the number of allocations it made.
+fn allocations_during(f: impl FnOnce()) -> u64 {
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    ALLOCATIONS.load(Ordering::Relaxed) - before
+}
+
+#[test]
+fn counting_allocator_sees_allocations() {
+    let n = allocations_during(|| {
+        let v: Vec<u8> = Vec::with_capacity(16);
+        std::hint::black_box(v);
+    });
+    assert_eq!(n, 1);
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Setpoint {
+    seq: u64,
+    pos: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    Transition(Transition),
+    Sample { t_s: f64, err: f64 },
+}
+
+#[test]
+fn control_path_steady_state_allocates_nothing() {
+    // Setup (allocates; allowed).
+    let mut machine = TeleopMachine::try_new(TeleopConfig::default(), 64).unwrap();
+    let mut clutch = Clutch::<3>::new();
+    let mut watchdog = Watchdog::new(0.020).unwrap();
+    let (mut sp_tx, mut sp_rx) = latest(Setpoint {
+        seq: 0,
+        pos: [0.0; 3],
+    });
+    let (mut ev_tx, mut ev_rx) = ring::<Event>(256).unwrap();
+    let mut hist = LatencyHistogram::new();
+    let mut drained = 0usize;
+    let mut transitions_seen = 0u64;
+    let mut last_seq = 0u64;
+    let mut max_err: f64 = 0.0;
+    let mut visited = [false; 5];
+
+    // 200 000 steps covering every state: engage, align, enable, link loss, hold, return,
+    // clutch, fault, reset; the transition log wraps around (64 entries) many times.
+    let n = allocations_during(|| {
+        for k in 0..200_000u32 {
+            let t = f64::from(k) * 1e-3;
+            let phase = k % 1_000;
+            let x = 0.1 * (t * 2.0).sin();
+            sp_tx.publish_at(
+                Setpoint {
+                    seq: u64::from(k),
+                    pos: [x, 0.2, 0.3],
+                },
+                u64::from(k) * 1_000_000,
+            );
+            let link_up = !(400..450).contains(&phase);
+            if link_up {
+                watchdog.feed(t);
+            }
+            let link = watchdog.check(t).status;
+            let s = sp_rx.read();
+            last_seq = s.value.seq;
+            hist.record_ns(s.age_ns(u64::from(k) * 1_000_000 + 1_500).unwrap_or(0));
+            let clutch_pressed = (600..650).contains(&phase);
+            let setpoint = clutch.update(clutch_pressed, s.value.pos).unwrap();
+            let input = TeleopInput {
+                engage: phase == 1,
+                disengage: phase == 900,
+                fault_reset: phase == 980,
+                clutch_pressed,
+                link,
+                alignment_error_m: if phase < 100 { 0.01 } else { 0.0005 },
+                tracking_error_m: if phase == 950 { 1.0 } else { 0.0 },
+                limit_violation: false,
+                non_finite: false,
+            };
+            // Disengage at 900 then a tracking error at 950 while disabled does nothing; make
+            // the fault reachable by engaging again at 920.
+            let input = if phase == 920 {
+                TeleopInput {
+                    engage: true,
+                    ..input
+                }
+            } else {
+                input
+            };
+            if let Some(tr) = machine.step(t, &input) {
+                ev_tx.push(Event::Transition(tr));
+            }
+            visited[machine.state() as usize] = true;
+            ev_tx.push(Event::Sample {
+                t_s: t,
+                err: setpoint[0] - x,
+            });
+            drained += ev_rx.drain(|e| match e {
+                Event::Transition(tr) => {
+                    transitions_seen += 1;
+                    assert!(tr.t_s <= t);
+                }
+                Event::Sample { t_s, err } => {
+                    assert!(t_s <= t);
+                    max_err = max_err.max(err.abs());
+                }
+            });
+        }
+    });
+    assert_eq!(n, 0, "control path allocated {n} times in steady state");
+    assert!(
+        machine.total_transitions() > 1_000,
+        "{}",
+        machine.total_transitions()
+    );
+    assert!(machine.log().dropped() > 0);
+    assert!(drained > 200_000);
+    assert_eq!(transitions_seen, machine.total_transitions());
+    assert_eq!(last_seq, 199_999);
+    assert!(max_err.is_finite());
+    assert_eq!(visited, [true; 5], "every state visited");
+}
+
+#[test]
+fn rt_loop_does_not_allocate_while_running() {
+    let mut rt = RtLoop::new(5_000).unwrap();
+    let mut stats = None;
+    let n = allocations_during(|| {
+        stats = Some(rt.run(|tick| {
+            if tick.cycle >= 500 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        }));
+    });
+    assert_eq!(n, 0, "the loop allocated {n} times");
+    assert_eq!(stats.unwrap().cycles, 501);
+}
