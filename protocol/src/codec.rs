@@ -150,6 +150,47 @@ impl Message {
             Self::DeviceTorque(_) => MessageKind::DeviceTorque,
         }
     }
+
+    /// The sender's sequence number; `None` for an [`OperatorCommand`]
+    /// (which carries none).
+    ///
+    /// ```
+    /// use protocol::{Message, OperatorCommand, Setpoint};
+    /// let sp = Setpoint { seq: 9, ..Setpoint::default() };
+    /// assert_eq!(Message::from(sp).seq(), Some(9));
+    /// assert_eq!(Message::from(OperatorCommand::Engage).seq(), None);
+    /// ```
+    #[must_use]
+    pub const fn seq(&self) -> Option<u64> {
+        match self {
+            Self::Setpoint(m) => Some(m.seq),
+            Self::SlaveState(m) => Some(m.seq),
+            Self::Heartbeat(m) => Some(m.seq),
+            Self::OperatorCommand(_) => None,
+            Self::DeviceJointState(m) => Some(m.seq),
+            Self::DeviceTorque(m) => Some(m.seq),
+        }
+    }
+
+    /// The send time, ns since the UNIX epoch; `None` for an
+    /// [`OperatorCommand`].
+    ///
+    /// ```
+    /// use protocol::{Message, Setpoint};
+    /// let sp = Setpoint { sent_ns: 5, ..Setpoint::default() };
+    /// assert_eq!(Message::from(sp).sent_ns(), Some(5));
+    /// ```
+    #[must_use]
+    pub const fn sent_ns(&self) -> Option<u64> {
+        match self {
+            Self::Setpoint(m) => Some(m.sent_ns),
+            Self::SlaveState(m) => Some(m.sent_ns),
+            Self::Heartbeat(m) => Some(m.sent_ns),
+            Self::OperatorCommand(_) => None,
+            Self::DeviceJointState(m) => Some(m.sent_ns),
+            Self::DeviceTorque(m) => Some(m.sent_ns),
+        }
+    }
 }
 
 mod sealed {
