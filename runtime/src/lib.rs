@@ -14,10 +14,12 @@
 //! them allocate, block or do I/O in steady state. The recorder runs elsewhere.
 
 pub mod handover;
+pub mod recorder;
 pub mod rt;
 pub mod stats;
 pub mod teleop;
 
+pub use recorder::{ChannelId, Recorder, RecorderHandle, read_recording, read_summary};
 pub use rt::{LoopStats, RtLoop, RtSettings, StopFlag, Tick, apply_rt_settings};
 pub use stats::{LatencyHistogram, Percentiles};
 pub use teleop::{

@@ -7,7 +7,6 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::ops::ControlFlow;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use station_runtime::handover::{latest, ring};
 use station_runtime::rt::RtLoop;
@@ -18,21 +17,21 @@ use station_runtime::teleop::{
 
 struct Counting;
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
 thread_local! {
+    // Per thread, so that tests running in parallel do not see each other's allocations.
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
 }
 
 fn note() {
-    // `try_with`: the thread-local may be gone during thread teardown.
+    // `try_with`: the thread-locals may be gone during thread teardown.
     if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
     }
 }
 
-// SAFETY: every call forwards to the system allocator unchanged; counting only touches an
-// atomic and a const-initialised thread-local, neither of which allocates.
+// SAFETY: every call forwards to the system allocator unchanged; counting only touches
+// const-initialised thread-locals without destructors, which never allocate.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
@@ -61,11 +60,11 @@ static GLOBAL: Counting = Counting;
 
 /// Runs `f` with counting on for this thread and returns the number of allocations it made.
 fn allocations_during(f: impl FnOnce()) -> u64 {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = ALLOCATIONS.with(Cell::get);
     COUNTING.with(|c| c.set(true));
     f();
     COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.load(Ordering::Relaxed) - before
+    ALLOCATIONS.with(Cell::get) - before
 }
 
 #[test]
