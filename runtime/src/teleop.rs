@@ -657,6 +657,10 @@ fn sub<const N: usize>(a: [f64; N], b: [f64; N]) -> [f64; N] {
 
 /// Watchdog over the last valid message: stale once `timeout_s` has elapsed without one.
 ///
+/// Detection happens on the first [`Watchdog::check`] at or after `last_rx + timeout_s`, so the
+/// detection latency is at most `timeout_s` plus one check period. To guarantee a budget `B`
+/// (e.g. "HOLD within 20 ms") with checks every `dt`, configure `timeout_s = B - dt`.
+///
 /// ```
 /// use station_runtime::teleop::{LinkStatus, Watchdog, WatchdogEvent};
 ///

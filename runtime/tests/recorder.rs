@@ -278,7 +278,18 @@ fn unfinished_and_truncated_file_yields_flushed_messages() {
     assert_eq!(s1.channels[0].message_count, 300);
     assert_eq!(s1.channels[0].schema_name, "S");
 
-    // Snapshot 2: second chunk torn half way.
+    // Snapshot 2: torn 20 bytes into the second chunk record (right after the first flush).
+    let p_early = dir.path().join("snap_early.mcap");
+    std::fs::write(
+        &p_early,
+        &after_second_flush[..after_first_flush.len() + 20],
+    )
+    .unwrap();
+    let early = read_summary(&p_early).unwrap();
+    assert_eq!(early.message_count, 300, "{early:?}");
+    assert!(early.read_error.is_some());
+
+    // Snapshot 3: torn half way between the two flushes.
     let torn_len =
         after_first_flush.len() + (after_second_flush.len() - after_first_flush.len()) / 2;
     let p2 = dir.path().join("snap2.mcap");
@@ -286,9 +297,10 @@ fn unfinished_and_truncated_file_yields_flushed_messages() {
     let r2 = read_recording(&p2).unwrap();
     assert!(!r2.summary.finished);
     // Everything flushed before the tear is there. With uncompressed chunks the mcap crate's
-    // linear reader even recovers the complete messages at the start of the torn chunk.
+    // linear reader even recovers the complete messages at the start of a torn chunk; with zstd
+    // the cut may fall in the (larger, uncompressed) message indexes after a complete chunk.
     let n = r2.summary.message_count;
-    assert!((300..600).contains(&n), "{:?}", r2.summary);
+    assert!((300..=600).contains(&n), "{:?}", r2.summary);
     assert!(r2.summary.read_error.is_some());
     assert!(r2.summary.channels[0].sequence_contiguous);
     for (k, m) in r2.messages.iter().enumerate() {

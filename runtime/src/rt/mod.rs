@@ -29,7 +29,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub use settings::{
     RtSetting, RtSettings, RtWarning, apply_rt_settings, current_cpus, lock_memory, pin_to_cpus,
@@ -156,7 +156,7 @@ impl Tick {
 }
 
 /// Timing statistics of a finished run (the `loop` object of a station summary).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LoopStats {
     /// Configured rate.
     pub rate_hz: u32,
