@@ -62,6 +62,11 @@ pub struct MasterGains {
     pub penalty_kp: Option<f64>,
     /// Weight `C1` of the translational divergence, eq. (6).
     pub c1: f64,
+    /// Stiffness of the null-space limit-avoidance barrier, N m/rad (ours, not the paper's:
+    /// the penalty of eq. (19) covers joint limits but not the structural constraints).
+    pub limit_avoidance_nm_per_rad: f64,
+    /// Distance from a joint limit or structural constraint at which the barrier starts, deg.
+    pub limit_margin_deg: f64,
 }
 
 impl MasterGains {
@@ -75,6 +80,8 @@ impl MasterGains {
             compensate_friction: false,
             penalty_kp: Some(DEFAULT_PENALTY_KP),
             c1: DEFAULT_C1,
+            limit_avoidance_nm_per_rad: DEFAULT_LIMIT_AVOIDANCE,
+            limit_margin_deg: DEFAULT_LIMIT_MARGIN_DEG,
         }
     }
 
@@ -87,6 +94,8 @@ impl MasterGains {
             && ok(self.null_damping_nms_per_rad)
             && self.penalty_kp.is_none_or(|k| k.is_finite() && k > 0.0)
             && ok(self.c1)
+            && ok(self.limit_avoidance_nm_per_rad)
+            && ok(self.limit_margin_deg)
     }
 }
 
@@ -98,12 +107,20 @@ impl Default for MasterGains {
 
 /// Default `alpha` of the TMI law, N m.
 pub const DEFAULT_ALPHA_TMI: f64 = 0.02;
-/// Default `alpha` of the Yoshikawa law.
+/// Default `alpha` of the Yoshikawa law: ten times the TMI one, because at the Fig. 5 start
+/// `|d nu/dq|` is about 12 times `|d mu/dq|`; so both laws get about the same null-space torque.
 pub const DEFAULT_ALPHA_YOSHIKAWA: f64 = 0.2;
 /// Default null-space damping `k_D`, N m s/rad.
 pub const DEFAULT_NULL_DAMPING: f64 = 0.02;
-/// Default joint-limit penalty gain `k_p`.
-pub const DEFAULT_PENALTY_KP: f64 = 20.0;
+/// Default stiffness of the null-space limit-avoidance barrier, N m/rad.
+pub const DEFAULT_LIMIT_AVOIDANCE: f64 = 0.5;
+/// Default margin at which the limit-avoidance barrier starts, deg.
+pub const DEFAULT_LIMIT_MARGIN_DEG: f64 = 5.0;
+/// Default joint-limit penalty gain `k_p` of eq. (19). The paper gives none; 50 keeps
+/// `P >= 0.99` over the central 80 % of every joint range (so the penalty acts only near the
+/// limits, "close to one" in the neutral position as the paper says). `sim paper --sensitivity`
+/// shows how the results move with `k_p`.
+pub const DEFAULT_PENALTY_KP: f64 = 50.0;
 
 /// Why the controller could not produce a torque.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -176,6 +193,47 @@ impl<const N: usize> MasterController<N> {
         }
     }
 
+    /// Null-space barrier torque pushing away from joint limits and structural constraints:
+    /// `k (delta - d)` along the constraint normal when the distance `d` to a bound is below
+    /// the margin `delta`. It acts only through the null-space projector, so it never moves the
+    /// end-effector; on a non-redundant robot it has no effect.
+    pub fn limit_avoidance(&self, q: &SVector<f64, N>) -> SVector<f64, N> {
+        let k = self.gains.limit_avoidance_nm_per_rad;
+        let delta = self.gains.limit_margin_deg.to_radians();
+        let mut tau = SVector::<f64, N>::zeros();
+        if k == 0.0 || delta == 0.0 {
+            return tau;
+        }
+        let r = &self.robot;
+        for i in 0..N {
+            let lo = q[i] - r.q_min[i];
+            let hi = r.q_max[i] - q[i];
+            if lo < delta {
+                tau[i] += k * (delta - lo);
+            }
+            if hi < delta {
+                tau[i] -= k * (delta - hi);
+            }
+        }
+        for c in r.constraints() {
+            let norm = c.a.norm();
+            if norm == 0.0 {
+                continue;
+            }
+            let v = c.value(q);
+            // Distances measured along the constraint normal, in joint space.
+            let lo = (v - c.lo) / norm;
+            let hi = (c.hi - v) / norm;
+            if lo < delta {
+                tau += c.a * (k * (delta - lo) / norm);
+            }
+            if hi < delta {
+                tau -= c.a * (k * (delta - hi) / norm);
+            }
+        }
+        tau
+    }
+
     /// One evaluation of the control law at `(q, qd)`. `slave_me` is the slave's (penalised)
     /// ellipsoid in the task frame; without it the TMI objective is off and the null space is
     /// only damped (held still).
@@ -235,7 +293,7 @@ impl<const N: usize> MasterController<N> {
             (NullSpaceMode::Yoshikawa, _) => (grad_mu * g.alpha_yoshikawa, true),
             _ => (SVector::<f64, N>::zeros(), false),
         };
-        let tau0 = tau_objective - qd * g.null_damping_nms_per_rad;
+        let tau0 = tau_objective + self.limit_avoidance(q) - qd * g.null_damping_nms_per_rad;
         // (I - J^T J#^T) tau0
         let tau_null = tau0 - j.transpose() * (j_sharp.transpose() * tau0);
         Ok(MasterOutput {
