@@ -104,9 +104,9 @@ impl<const N: usize> PlanarRobot<N> {
     /// let mid = (m.q_min + m.q_max) / 2.0;
     /// let p = m.penalty(&mid, Some(20.0));
     /// assert!((p.value[0] - (1.0 - (-5.0f64).exp())).abs() < 1e-12);
-    /// // With k_p = 50, P >= 0.99 over the central 80 % of the range.
+    /// // With k_p = 50, P > 0.98 over the central 80 % of the range.
     /// let at_10pct = m.q_min + (m.q_max - m.q_min) * 0.1;
-    /// assert!(m.penalty(&at_10pct, Some(50.0)).value[0] >= 0.99);
+    /// assert!(m.penalty(&at_10pct, Some(50.0)).value[0] > 0.98);
     /// assert_eq!(m.penalty(&m.q_min, Some(20.0)).value[0], 0.0);
     /// ```
     pub fn penalty(&self, q: &SVector<f64, N>, k_p: Option<f64>) -> Penalty<N> {

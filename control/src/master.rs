@@ -117,7 +117,7 @@ pub const DEFAULT_LIMIT_AVOIDANCE: f64 = 0.5;
 /// Default margin at which the limit-avoidance barrier starts, deg.
 pub const DEFAULT_LIMIT_MARGIN_DEG: f64 = 5.0;
 /// Default joint-limit penalty gain `k_p` of eq. (19). The paper gives none; 50 keeps
-/// `P >= 0.99` over the central 80 % of every joint range (so the penalty acts only near the
+/// `P > 0.98` over the central 80 % of every joint range (so the penalty acts only near the
 /// limits, "close to one" in the neutral position as the paper says). `sim paper --sensitivity`
 /// shows how the results move with `k_p`.
 pub const DEFAULT_PENALTY_KP: f64 = 50.0;
@@ -374,7 +374,9 @@ mod tests {
             Registration::identity(),
             NullSpaceMode::Tmi,
         );
-        let q = SVector::from(paper::MASTER_Q0);
+        // Far from every limit, so the limit barrier is silent too.
+        let q = SVector::<f64, 4>::new(0.3, 0.9, 0.4, 0.5);
+        assert!(c.limit_avoidance(&q).norm() == 0.0);
         let out = c.compute(&q, &SVector::zeros(), None).expect("regular");
         assert!(!out.null_objective_active);
         assert!(out.tau.norm() < 1e-15);
