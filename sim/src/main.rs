@@ -53,18 +53,12 @@ struct MetricsArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        num_args = 4,
-        allow_negative_numbers = true,
+        allow_hyphen_values = true,
         required = true
     )]
     master_q: Vec<f64>,
     /// Slave joint angles, rad: T1,T2.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        num_args = 2,
-        allow_negative_numbers = true
-    )]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     slave_theta: Option<Vec<f64>>,
     /// Put the slave where the master's end-effector is (closed-form IK).
     #[arg(long)]
@@ -110,12 +104,7 @@ struct TrajectoryArgs {
     speed: f64,
     /// Seed for the redundant master's start configuration, rad: Q1,Q2,Q3,Q4 (default: the
     /// paper's q0; damped least squares moves it onto the path's first point).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        num_args = 4,
-        allow_negative_numbers = true
-    )]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     q0: Option<Vec<f64>>,
     /// Include the sampled time series and ellipse snapshots.
     #[arg(long)]
@@ -135,7 +124,13 @@ fn main() {
     }
 }
 
-fn finite(name: &str, v: &[f64]) -> Result<()> {
+fn finite(name: &str, v: &[f64], len: usize) -> Result<()> {
+    if v.len() != len {
+        bail!(
+            "{name} takes {len} comma-separated numbers, got {}",
+            v.len()
+        );
+    }
     if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
         bail!("{name}[{}] = {x} is not a finite number", i + 1);
     }
@@ -242,7 +237,7 @@ struct Metrics {
 }
 
 fn cmd_metrics(a: &MetricsArgs) -> Result<()> {
-    finite("--master-q", &a.master_q)?;
+    finite("--master-q", &a.master_q, 4)?;
     let master = paper::master();
     let slave = paper::slave();
     let q = SVector::<f64, 4>::from_column_slice(&a.master_q);
@@ -261,7 +256,7 @@ fn cmd_metrics(a: &MetricsArgs) -> Result<()> {
     let ee = master.forward(&q);
     let theta = match &a.slave_theta {
         Some(t) => {
-            finite("--slave-theta", t)?;
+            finite("--slave-theta", t, 2)?;
             let th = SVector::<f64, 2>::from_column_slice(t);
             if let Some(why) = slave.describe_violation(&th, 0.0) {
                 bail!("--slave-theta is outside the slave's limits: {why}");
@@ -309,7 +304,7 @@ fn cmd_trajectory(a: &TrajectoryArgs) -> Result<()> {
     let path = Path::from_csv_file(&a.path)?;
     let seed = match &a.q0 {
         Some(q) => {
-            finite("--q0", q)?;
+            finite("--q0", q, 4)?;
             Some([q[0], q[1], q[2], q[3]])
         }
         None => None,

@@ -77,6 +77,8 @@ pub struct SensitivityRow {
     pub penalty_kp: Option<f64>,
     /// Factor on both null-space step sizes `alpha`.
     pub alpha_scale: f64,
+    /// Settling time before the trajectory, s.
+    pub settle_s: f64,
     /// Fig. 5 teleoperation-ellipse area change, %.
     pub fig5_area_increase_pct: f64,
     /// Mean teleoperation-ellipse area, Yoshikawa vs TMI, %.
@@ -376,6 +378,8 @@ pub fn run_paper(
 pub const SENSITIVITY_KP: [Option<f64>; 4] = [None, Some(10.0), Some(20.0), Some(50.0)];
 /// Step-size factors of the sensitivity study.
 pub const SENSITIVITY_ALPHA: [f64; 2] = [1.0, 4.0];
+/// Settling times of the sensitivity study, s.
+pub const SENSITIVITY_SETTLE_S: [f64; 2] = [0.0, 20.0];
 
 /// Re-run Fig. 5 and the trajectory study over the parameters the paper leaves open.
 pub fn sensitivity_study(
@@ -384,26 +388,31 @@ pub fn sensitivity_study(
     progress: &mut dyn FnMut(&str, f64),
 ) -> Result<Vec<SensitivityRow>, StudyError> {
     let mut rows = Vec::new();
-    let total = (SENSITIVITY_KP.len() * SENSITIVITY_ALPHA.len()) as f64;
+    let total =
+        (SENSITIVITY_KP.len() * SENSITIVITY_ALPHA.len() * SENSITIVITY_SETTLE_S.len()) as f64;
     for kp in SENSITIVITY_KP {
         for alpha in SENSITIVITY_ALPHA {
-            progress("sensitivity", rows.len() as f64 / total);
             let mut p = *params;
             p.gains.penalty_kp = kp;
             p.gains.alpha_tmi_nm *= alpha;
             p.gains.alpha_yoshikawa *= alpha;
             let f = study::fig5(&p, control::paper::MASTER_Q0)?;
-            let s = run_scenarios(path, &p, &mut |_, _| {})?;
-            rows.push(SensitivityRow {
-                penalty_kp: kp,
-                alpha_scale: alpha,
-                fig5_area_increase_pct: f.area_increase_pct,
-                fig7_yoshikawa_vs_tmi_pct: pct(
-                    s.yoshikawa.mean_teleop_area,
-                    s.tmi.mean_teleop_area,
-                ),
-                effort_j: [s.tmi.effort_j, s.yoshikawa.effort_j, s.rehab.effort_j],
-            });
+            for settle in SENSITIVITY_SETTLE_S {
+                progress("sensitivity", rows.len() as f64 / total);
+                p.settle_s = settle;
+                let s = run_scenarios(path, &p, &mut |_, _| {})?;
+                rows.push(SensitivityRow {
+                    penalty_kp: kp,
+                    alpha_scale: alpha,
+                    settle_s: settle,
+                    fig5_area_increase_pct: f.area_increase_pct,
+                    fig7_yoshikawa_vs_tmi_pct: pct(
+                        s.yoshikawa.mean_teleop_area,
+                        s.tmi.mean_teleop_area,
+                    ),
+                    effort_j: [s.tmi.effort_j, s.yoshikawa.effort_j, s.rehab.effort_j],
+                });
+            }
         }
     }
     progress("sensitivity", 1.0);
@@ -541,6 +550,52 @@ pub fn markdown(r: &PaperReport) -> String {
         md,
         "\n![Fig. 7](fig7_ellipses.svg)\n\n![Fig. 8](fig8_effort.svg)\n\n![Effort gap](fig8_effort_gap.svg)\n"
     );
+    let _ = writeln!(md, "## Where our model disagrees with the paper, and why\n");
+    let _ = writeln!(
+        md,
+        "- **The master usually cannot grow to the slave's ellipse.** Under the TMI controller the slave's \
+         ellipse is the larger of the two for {:.0} % of the run (Yoshikawa: {:.0} %, 2-DoF master: {:.0} %). \
+         The teleoperation ellipse is bounded by the smaller ellipse, so a controller that simply enlarges \
+         the master's ellipse (Yoshikawa) also enlarges the intersection, while the LogDet divergence trades \
+         size for shape. The paper's Fig. 7 needs a master whose ellipse can exceed the slave's in the wrong \
+         directions; with the published link lengths and our slave limits it rarely does. Hence Yoshikawa \
+         vs TMI = {:+.1} % instead of -15.3 %.",
+        100.0 * s.tmi.slave_me_larger_fraction,
+        100.0 * s.yoshikawa.slave_me_larger_fraction,
+        100.0 * s.rehab.slave_me_larger_fraction,
+        100.0 * (s.yoshikawa.mean_teleop_area - s.tmi.mean_teleop_area) / s.tmi.mean_teleop_area
+    );
+    let _ = writeln!(
+        md,
+        "- **Effort is mostly the desired damping, the rest is reflected joint friction.** Of the TMI run's \
+         {:.3} mJ, the damping B^d dissipates {:.3} mJ (the same for every scenario: same path, same speed) \
+         and joint friction {:.3} mJ (Yoshikawa {:.3} mJ, 2-DoF master {:.3} mJ). Friction falls as the \
+         velocity transmission along the motion grows, and the Yoshikawa controller maximises it in every \
+         direction, so it can beat the TMI controller once both have settled. The paper's experimental \
+         efforts (0.207 / 0.425 / 2.048 J) are two orders of magnitude above its simulation's friction \
+         model, which suggests real friction and stiction far larger than Gamma = 0.01.",
+        s.tmi.effort_j * 1e3,
+        s.tmi.damping_dissipation_j * 1e3,
+        s.tmi.friction_dissipation_j * 1e3,
+        s.yoshikawa.friction_dissipation_j * 1e3,
+        s.rehab.friction_dissipation_j * 1e3
+    );
+    let _ = writeln!(
+        md,
+        "- **Unpublished parameters move the results.** The paper gives no masses, no k_p, alpha or k_D, no \
+         slave limits and the W only as a figure; ours are documented in `robots/*.toml` and below. \
+         `sim paper --sensitivity` re-runs everything over k_p, alpha and the settling phase: the Fig. 5 \
+         increase is robust for k_p = none or 50 (about +20 %) but the optimiser stops in a local optimum \
+         near +2 % for k_p = 10-20; the sign of the Fig. 7 comparison and the tmi/yoshikawa effort order \
+         flip with alpha and with whether the null space settles before the task starts.\n"
+    );
+    let _ = writeln!(
+        md,
+        "- **Completion time is the same in every scenario** ({}) because the simulated operator follows a \
+         reference that moves at constant speed; it is a property of the operator model, not of the \
+         controllers. The paper's completion-time differences are experimental.\n",
+        opt(s.tmi.completion_time_s, " s")
+    );
     if !r.sensitivity.is_empty() {
         let _ = writeln!(
             md,
@@ -548,15 +603,16 @@ pub fn markdown(r: &PaperReport) -> String {
         );
         let _ = writeln!(
             md,
-            "| k_p | alpha x | Fig. 5 area change | Fig. 7 yoshikawa vs tmi | effort tmi / yoshikawa / rehab (mJ) |\n|---|---|---|---|---|"
+            "| k_p | alpha x | settle (s) | Fig. 5 area change | Fig. 7 yoshikawa vs tmi | effort tmi / yoshikawa / rehab (mJ) |\n|---|---|---|---|---|---|"
         );
         for row in &r.sensitivity {
             let _ = writeln!(
                 md,
-                "| {} | {} | {:+.1} % | {:+.1} % | {:.4} / {:.4} / {:.4} |",
+                "| {} | {} | {} | {:+.1} % | {:+.1} % | {:.4} / {:.4} / {:.4} |",
                 row.penalty_kp
                     .map_or("none".to_string(), |k| format!("{k}")),
                 row.alpha_scale,
+                row.settle_s,
                 row.fig5_area_increase_pct,
                 row.fig7_yoshikawa_vs_tmi_pct,
                 row.effort_j[0] * 1e3,

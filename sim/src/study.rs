@@ -35,6 +35,10 @@ pub struct StudyParams {
     pub sample_period_s: f64,
     /// Period of the ellipse snapshots along the trajectory (Fig. 7), s.
     pub ellipse_period_s: f64,
+    /// Before a trajectory starts, the operator holds the handle at the path's first point for
+    /// this long while the null-space controller settles from the start configuration; nothing
+    /// is measured then. Zero starts the task straight from the start configuration.
+    pub settle_s: f64,
 }
 
 impl StudyParams {
@@ -51,6 +55,7 @@ impl StudyParams {
             completion_tolerance_m: 1e-3,
             sample_period_s: 0.1,
             ellipse_period_s: 4.0,
+            settle_s: 20.0,
         }
     }
 }
@@ -203,6 +208,7 @@ fn check_params(p: &StudyParams) -> Result<(), StudyError> {
         && pos(p.ellipse_period_s)
         && pos(p.completion_tolerance_m))
         || !(p.completion_grace_s.is_finite() && p.completion_grace_s >= 0.0)
+        || !(p.settle_s.is_finite() && p.settle_s >= 0.0)
     {
         return Err(StudyError::Invalid(
             "durations and tolerances must be finite and positive".into(),
@@ -409,6 +415,12 @@ pub struct ScenarioResult {
     pub effort_j: f64,
     /// The positive part of the hand power integrated, J (work the hand puts in).
     pub effort_positive_j: f64,
+    /// Energy dissipated by the master's joint friction, `int qd^T Gamma qd dt`, J.
+    pub friction_dissipation_j: f64,
+    /// Energy dissipated by the desired task damping, `int xd^T B^d xd dt`, J.
+    pub damping_dissipation_j: f64,
+    /// Fraction of the run in which the slave's ellipse is larger than the master's.
+    pub slave_me_larger_fraction: f64,
     /// Time until the end-effector reached the path's end, s; `None` if it never did.
     pub completion_time_s: Option<f64>,
     /// Mean distance of the slave end-effector from the reference path, m.
@@ -422,8 +434,10 @@ pub struct ScenarioResult {
     pub slave_ik_failures: u64,
     /// Smallest distance of the master to any of its limits over the run, rad.
     pub min_limit_margin_rad: f64,
-    /// Master start configuration, rad.
+    /// Master configuration when the settling phase began, rad.
     pub q_start: Vec<f64>,
+    /// Master configuration when the task began (after settling), rad.
+    pub q_task_start: Vec<f64>,
     /// Master end configuration, rad.
     pub q_end: Vec<f64>,
     /// Simulated time, s.
@@ -529,7 +543,48 @@ pub fn run_trajectory<const N: usize>(
         qd: SVector::zeros(),
     };
     let mut theta = slave_at(slave, &reg.point_to_task(&master.forward(&q_start)))?;
+    // Settling: the hand holds the handle at the path's start while the null space settles.
+    let hold = reg.point_to_master(&path.points[0]);
+    let settle_steps = (params.settle_s / dt).round() as usize;
+    for k in 0..settle_steps {
+        let t = k as f64 * dt;
+        let slave_me = slave.ellipsoid(&theta, kp).me;
+        let mut fail = None;
+        let (next, _) = rk4_step(master, &state, dt, |_, q, qd| {
+            let kin = master.kinematics(q);
+            let xd = kin.jacobian * qd;
+            let f_h =
+                (hold - kin.ee) * params.operator.kp_n_per_m - xd * params.operator.kd_ns_per_m;
+            match ctl.compute(q, qd, Some(&slave_me)) {
+                Ok(o) => master.forward_dynamics(q, qd, &o.tau, &f_h),
+                Err(e) => {
+                    fail = Some(e);
+                    None
+                }
+            }
+        })
+        .map_err(|source| match fail {
+            Some(c) => StudyError::Control {
+                t_s: t - params.settle_s,
+                source: c,
+            },
+            None => StudyError::Plant {
+                t_s: t - params.settle_s,
+                source,
+            },
+        })?;
+        state = next;
+        if let Ok(th) =
+            slave.inverse_kinematics(&reg.point_to_task(&master.forward(&state.q)), &theta)
+        {
+            theta = th;
+        }
+    }
+    let q_task_start = state.q;
     let mut effort = 0.0;
+    let mut friction_j = 0.0;
+    let mut damping_j = 0.0;
+    let mut slave_larger = 0usize;
     let mut effort_pos = 0.0;
     let (mut sum_teleop, mut sum_master, mut sum_slave, mut sum_nu) = (0.0, 0.0, 0.0, 0.0);
     let (mut n_nu, mut n) = (0usize, 0usize);
@@ -555,6 +610,9 @@ pub fn run_trajectory<const N: usize>(
         sum_teleop += spd::ellipse_area(&teleop_me);
         sum_master += spd::ellipse_area(&out.master_me_task);
         sum_slave += spd::ellipse_area(&slave_me);
+        if spd::ellipse_area(&slave_me) > spd::ellipse_area(&out.master_me_task) {
+            slave_larger += 1;
+        }
         if let Some(nu) = out.nu {
             sum_nu += nu;
             n_nu += 1;
@@ -593,6 +651,8 @@ pub fn run_trajectory<const N: usize>(
 
         // Integrate one step; the controller and the hand act inside every RK4 stage.
         let mut powers = [0.0; 4];
+        let mut frictions = [0.0; 4];
+        let mut dampings = [0.0; 4];
         let mut stage = 0usize;
         let mut fail = None;
         let (next, events) = rk4_step(master, &state, dt, |tau_off, q, qd| {
@@ -601,6 +661,9 @@ pub fn run_trajectory<const N: usize>(
             let f_h = operator.force(t + tau_off, &kin.ee, &xd);
             if stage < 4 {
                 powers[stage] = f_h.dot(&xd);
+                frictions[stage] = qd.dot(&master.friction_torque(qd));
+                dampings[stage] = xd.x * xd.x * params.gains.damping_ns_per_m[0]
+                    + xd.y * xd.y * params.gains.damping_ns_per_m[1];
             }
             stage += 1;
             match ctl.compute(q, qd, Some(&slave_me)) {
@@ -615,8 +678,10 @@ pub fn run_trajectory<const N: usize>(
             Some(c) => StudyError::Control { t_s: t, source: c },
             None => StudyError::Plant { t_s: t, source },
         })?;
-        let dw = dt / 6.0 * (powers[0] + 2.0 * powers[1] + 2.0 * powers[2] + powers[3]);
-        effort += dw;
+        let rk = |v: &[f64; 4]| dt / 6.0 * (v[0] + 2.0 * v[1] + 2.0 * v[2] + v[3]);
+        effort += rk(&powers);
+        friction_j += rk(&frictions);
+        damping_j += rk(&dampings);
         effort_pos += dt / 6.0
             * (powers[0].max(0.0)
                 + 2.0 * powers[1].max(0.0)
@@ -651,6 +716,9 @@ pub fn run_trajectory<const N: usize>(
         },
         effort_j: effort,
         effort_positive_j: effort_pos,
+        friction_dissipation_j: friction_j,
+        damping_dissipation_j: damping_j,
+        slave_me_larger_fraction: slave_larger as f64 / n_f,
         completion_time_s: completion,
         tracking_error_mean_m: err_sum / n_f,
         tracking_error_max_m: err_max,
@@ -658,6 +726,7 @@ pub fn run_trajectory<const N: usize>(
         slave_ik_failures: ik_failures,
         min_limit_margin_rad: min_margin,
         q_start: q_start.iter().copied().collect(),
+        q_task_start: q_task_start.iter().copied().collect(),
         q_end: state.q.iter().copied().collect(),
         duration_s: k as f64 * dt,
         series,
