@@ -1,6 +1,858 @@
-//! master-station binary.
+//! Master station: runs the (simulated or external) master robot and its null-space controller
+//! in a dedicated real-time thread, publishes setpoints over Zenoh and uses the slave's state
+//! (its manipulability ellipsoid for the TMI, its state machine for alignment).
+//!
+//! ```text
+//! zenoh rx thread --(slave state: decode, handover::latest)--> control thread (RtLoop)
+//!                                                               | operator, controller, plant
+//!        publisher thread <--(outbox ring: setpoints, torques)--+
+//!        recorder feeder  <--(ring: Copy events)----------------+
+//! ```
+//!
+//! `master-station --connect tcp/127.0.0.1:7447` runs the paper's redundant master in `tmi`
+//! mode along the W path, with no config file.
+//!
+//! With `--device external` the joint state comes from `teleop/<rig>/master/device/joint_state`
+//! (`DeviceJointState`, positions and rates of every joint) and the torques go out on
+//! `teleop/<rig>/master/device/torque` (`DeviceTorque`, `enabled = false` means apply nothing).
 
-fn main() {
-    eprintln!("master-station: not yet implemented (see issue 3)");
-    std::process::exit(2);
+mod config;
+mod core;
+mod operator;
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use control::nalgebra::SVector;
+use protocol::keys::{self, Rig};
+use protocol::{
+    DeviceJointState, DeviceTorque, Heartbeat, Message, OperatorCommand, SlaveState, StationRole,
+    decode_as,
+};
+use serde_json::json;
+use station_runtime::handover::{self, RingReceiver};
+use station_runtime::net::NetArgs;
+use station_runtime::outbox::spawn_outbox;
+use station_runtime::recorder::{
+    ChannelId, JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
+};
+use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
+use station_runtime::station::{
+    BurstLog, LinkSummary, RejectReason, RxCounters, init_tracing, print_ignoring_broken_pipe,
+    stop_on_signals, write_json,
+};
+use station_runtime::stats::LatencyHistogram;
+use station_runtime::teleop::{TeleopState, Transition};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+
+use crate::config::{Device, MasterConfig, Mode};
+use crate::core::{MasterCore, MasterInput, MasterStep};
+use crate::operator::{Operator, Path};
+
+/// Master station of the teleoperation pair.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    /// Station configuration (TOML); defaults to the paper's master in tmi mode.
+    #[arg(long, value_name = "FILE.toml")]
+    station_config: Option<PathBuf>,
+    /// Print the default station configuration and exit.
+    #[arg(long)]
+    print_default_config: bool,
+    /// Rig name (overrides the config file).
+    #[arg(long)]
+    rig: Option<String>,
+    /// Master and null-space law (overrides the config file).
+    #[arg(long = "mode", value_enum, id = "master_mode")]
+    master_mode: Option<Mode>,
+    /// Simulated master or an external device over Zenoh (overrides the config file).
+    #[arg(long, value_enum)]
+    device: Option<Device>,
+    /// Operator path as a CSV of `x,y` metres in the task frame (default: the W path).
+    #[arg(long, value_name = "FILE.csv")]
+    path: Option<String>,
+    /// Wait for an `Engage` operator command instead of engaging at start.
+    #[arg(long)]
+    no_auto_engage: bool,
+    /// Control-loop rate, Hz (overrides the config file).
+    #[arg(long)]
+    rate_hz: Option<u32>,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    duration: Option<f64>,
+    /// Record to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Write the JSON summary here on exit.
+    #[arg(long, value_name = "FILE.json")]
+    summary: Option<PathBuf>,
+    #[command(flatten)]
+    net: NetArgs,
+}
+
+const STATE_NAMES: [TeleopState; 5] = [
+    TeleopState::Disabled,
+    TeleopState::Aligning,
+    TeleopState::Enabled,
+    TeleopState::Hold,
+    TeleopState::Fault,
+];
+
+fn state_index(s: TeleopState) -> u8 {
+    STATE_NAMES.iter().position(|x| *x == s).unwrap_or(0) as u8
+}
+
+/// The wire enum of a state.
+#[must_use]
+pub const fn wire_state(s: TeleopState) -> protocol::TeleopState {
+    match s {
+        TeleopState::Disabled => protocol::TeleopState::Disabled,
+        TeleopState::Aligning => protocol::TeleopState::Aligning,
+        TeleopState::Enabled => protocol::TeleopState::Enabled,
+        TeleopState::Hold => protocol::TeleopState::Hold,
+        TeleopState::Fault => protocol::TeleopState::Fault,
+    }
+}
+
+/// Send times of recent setpoints, by `seq % SLOTS`, for the round-trip measurement.
+struct SendTimes {
+    seq: Vec<AtomicU64>,
+    unix_ns: Vec<AtomicU64>,
+}
+
+impl SendTimes {
+    const SLOTS: usize = 8192;
+
+    fn new() -> Self {
+        Self {
+            seq: (0..Self::SLOTS).map(|_| AtomicU64::new(0)).collect(),
+            unix_ns: (0..Self::SLOTS).map(|_| AtomicU64::new(0)).collect(),
+        }
+    }
+
+    fn slot(seq: u64) -> usize {
+        (seq % Self::SLOTS as u64) as usize
+    }
+
+    fn store(&self, seq: u64, t: u64) {
+        let i = Self::slot(seq);
+        self.unix_ns[i].store(t, Ordering::Relaxed);
+        self.seq[i].store(seq, Ordering::Release);
+    }
+
+    fn get(&self, seq: u64) -> Option<u64> {
+        let i = Self::slot(seq);
+        (self.seq[i].load(Ordering::Acquire) == seq)
+            .then(|| self.unix_ns[i].load(Ordering::Relaxed))
+    }
+}
+
+fn main() -> Result<()> {
+    init_tracing();
+    let cli = Cli::parse();
+    if cli.print_default_config {
+        print!("{}", toml::to_string_pretty(&MasterConfig::default())?);
+        return Ok(());
+    }
+    let mut config = match &cli.station_config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading station config {}", path.display()))?;
+            toml::from_str::<MasterConfig>(&text)
+                .with_context(|| format!("parsing station config {}", path.display()))?
+        }
+        None => MasterConfig::default(),
+    };
+    if let Some(rig) = &cli.rig {
+        config.rig.clone_from(rig);
+    }
+    if let Some(m) = cli.master_mode {
+        config.mode = m;
+    }
+    if let Some(d) = cli.device {
+        config.device = d;
+    }
+    if let Some(p) = &cli.path {
+        config.operator.path_csv.clone_from(p);
+    }
+    if cli.no_auto_engage {
+        config.auto_engage = false;
+    }
+    if let Some(rate) = cli.rate_hz {
+        config.rate_hz = rate;
+    }
+    config.validate().context("invalid station configuration")?;
+    if let Some(d) = cli.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, got {d}");
+        }
+    }
+    let rig = Rig::new(&config.rig).context("invalid rig name")?;
+    let operator = match config.device {
+        Device::External => None,
+        Device::Sim => {
+            let path = if config.operator.path_csv.is_empty() {
+                Path::w_path()
+            } else {
+                Path::from_csv_file(&config.operator.path_csv)
+                    .context("loading the operator path")?
+            };
+            let o = &config.operator;
+            Some(Operator::new(
+                path,
+                o.kp_n_per_m,
+                o.kd_ns_per_m,
+                o.speed_mps,
+            ))
+        }
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    match config.mode {
+        Mode::Tmi | Mode::Yoshikawa => {
+            let core = MasterCore::new(
+                &config,
+                control::paper::master(),
+                SVector::from(control::paper::MASTER_Q0),
+                operator,
+            )
+            .context("initialising the master")?;
+            runtime.block_on(run(cli, config, rig, core))
+        }
+        Mode::Rehab => {
+            let q0 = control::paper::MASTER_Q0;
+            let core = MasterCore::new(
+                &config,
+                control::paper::rehab(),
+                SVector::from([q0[0], q0[1]]),
+                operator,
+            )
+            .context("initialising the rehab master")?;
+            runtime.block_on(run(cli, config, rig, core))
+        }
+    }
+}
+
+/// Events from the control thread to the recorder feeder.
+// Ring slots are preallocated: a large variant costs memory once, boxing would allocate on
+// the control thread.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy)]
+enum RecEvent {
+    Tick {
+        t_s: f64,
+        out: MasterStep,
+        lateness_us: f64,
+    },
+    Transition(Transition),
+}
+
+#[derive(Clone, Copy)]
+struct MasterChannels {
+    setpoint_tx: ChannelId,
+    slave_state_rx: ChannelId,
+    internal: ChannelId,
+    transitions: ChannelId,
+    rejected: ChannelId,
+}
+
+fn anyhow_z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+#[allow(clippy::too_many_lines)]
+async fn run<const N: usize>(
+    cli: Cli,
+    config: MasterConfig,
+    rig: Rig,
+    mut core: MasterCore<N>,
+) -> Result<()> {
+    let stop = StopFlag::new();
+    stop_on_signals(stop.clone()).context("installing signal handlers")?;
+    let session = cli.net.open().await.context("opening the zenoh session")?;
+
+    let recorder = match &cli.record {
+        Some(path) => {
+            Some(Recorder::create(path).with_context(|| format!("creating {}", path.display()))?)
+        }
+        None => None,
+    };
+    let channels = match &recorder {
+        Some(r) => Some(master_channels(r)?),
+        None => None,
+    };
+    let rec_handle: Option<RecorderHandle> = recorder.as_ref().map(Recorder::handle);
+
+    // Slave state: rx thread -> latest buffer; round trip measured here.
+    let (st_writer, mut st_reader) = handover::latest(SlaveState::default());
+    let st_writer = Mutex::new(st_writer);
+    let st_counters = Arc::new(RxCounters::default());
+    let send_times = Arc::new(SendTimes::new());
+    let rtt = Arc::new(Mutex::new(LatencyHistogram::new()));
+    let sub_counters = Arc::clone(&st_counters);
+    let sub_times = Arc::clone(&send_times);
+    let sub_rtt = Arc::clone(&rtt);
+    let sub_rec = rec_handle
+        .clone()
+        .zip(channels.map(|c| (c.slave_state_rx, c.rejected)));
+    let burst = Mutex::new(BurstLog::new(Duration::from_secs(1)));
+    let last_ack = AtomicU64::new(0);
+    let state_key = keys::slave_state(&rig);
+    let _st_sub = session
+        .declare_subscriber(&state_key)
+        .callback(move |sample| {
+            let arrival = monotonic_ns();
+            let now_unix = unix_time_ns();
+            let bytes = sample.payload().to_bytes();
+            match decode_as::<SlaveState>(&bytes) {
+                Ok(s) => {
+                    sub_counters.accept(s.seq);
+                    let ack = s.last_applied_setpoint_seq;
+                    if ack != last_ack.swap(ack, Ordering::Relaxed) {
+                        if let Some(t) = sub_times.get(ack) {
+                            if let Ok(mut h) = sub_rtt.lock() {
+                                h.record_ns(now_unix.saturating_sub(t));
+                            }
+                        }
+                    }
+                    if let Ok(mut w) = st_writer.lock() {
+                        w.publish_at(s, arrival);
+                    }
+                    if let Some((h, (ch, _))) = &sub_rec {
+                        let _ = h.submit_json(*ch, now_unix, &slave_state_json(&s));
+                    }
+                }
+                Err(e) => {
+                    let why = RejectReason::of(&e);
+                    sub_counters.reject(why);
+                    if let Some((h, (_, ch))) = &sub_rec {
+                        let _ = h.submit_json(
+                            *ch,
+                            now_unix,
+                            &json!({"reason": why.as_str(), "len": bytes.len()}),
+                        );
+                    }
+                    if let Some(n) = burst.lock().ok().and_then(|mut b| b.hit()) {
+                        tracing::warn!(
+                            "rejected {n} slave-state payload(s) in the last burst (latest: {e})"
+                        );
+                    }
+                }
+            }
+        })
+        .await
+        .map_err(anyhow_z)
+        .with_context(|| format!("subscribing to {state_key}"))?;
+
+    // Operator commands -> ring.
+    let (cmd_tx, mut cmd_rx) = handover::ring::<OperatorCommand>(64)?;
+    let cmd_tx = Mutex::new(cmd_tx);
+    let cmd_key = keys::operator_command(&rig);
+    let _cmd_sub = session
+        .declare_subscriber(&cmd_key)
+        .callback(
+            move |sample| match decode_as::<OperatorCommand>(&sample.payload().to_bytes()) {
+                Ok(cmd) => {
+                    tracing::info!("operator command: {cmd:?}");
+                    if let Ok(mut tx) = cmd_tx.lock() {
+                        tx.push(cmd);
+                    }
+                }
+                Err(e) => tracing::warn!("rejected an operator command: {e}"),
+            },
+        )
+        .await
+        .map_err(anyhow_z)
+        .with_context(|| format!("subscribing to {cmd_key}"))?;
+
+    // External device joint states.
+    let (dev_writer, mut dev_reader) = handover::latest(DeviceJointState::default());
+    let dev_writer = Mutex::new(dev_writer);
+    let dev_rejected = Arc::new(AtomicU64::new(0));
+    let _dev_sub = if config.device == Device::External {
+        let key = keys::device_joint_state(&rig);
+        let rejected = Arc::clone(&dev_rejected);
+        Some(
+            session
+                .declare_subscriber(&key)
+                .callback(move |sample| {
+                    let arrival = monotonic_ns();
+                    match decode_as::<DeviceJointState>(&sample.payload().to_bytes()) {
+                        Ok(d) if d.q_rad.len() == N && d.qd_radps.len() == N => {
+                            if let Ok(mut w) = dev_writer.lock() {
+                                w.publish_at(d, arrival);
+                            }
+                        }
+                        _ => {
+                            rejected.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                })
+                .await
+                .map_err(anyhow_z)
+                .with_context(|| format!("subscribing to {key}"))?,
+        )
+    } else {
+        None
+    };
+
+    // Liveliness: announce ourselves, watch the slave.
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive_master(&rig))
+        .await
+        .map_err(anyhow_z)
+        .context("declaring the liveliness token")?;
+    let slave_gone = Arc::new(AtomicBool::new(false));
+    let slave_lost_events = Arc::new(AtomicU64::new(0));
+    let gone = Arc::clone(&slave_gone);
+    let lost_events = Arc::clone(&slave_lost_events);
+    let _alive_sub = session
+        .liveliness()
+        .declare_subscriber(keys::alive_slave(&rig))
+        .callback(move |sample| {
+            let lost = sample.kind() == SampleKind::Delete;
+            if lost {
+                lost_events.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("slave lost: its liveliness token is gone");
+            } else {
+                tracing::info!("slave alive");
+            }
+            gone.store(lost, Ordering::Relaxed);
+        })
+        .await
+        .map_err(anyhow_z)
+        .context("subscribing to the slave's liveliness")?;
+
+    // Publishers.
+    let sp_key = keys::setpoint(&rig);
+    let sp_pub = session
+        .declare_publisher(sp_key.clone())
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(anyhow_z)
+        .with_context(|| format!("declaring publisher {sp_key}"))?;
+    let torque_pub = session
+        .declare_publisher(keys::device_torque(&rig))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(anyhow_z)
+        .context("declaring the device torque publisher")?;
+    let hb_pub = session
+        .declare_publisher(keys::master_heartbeat(&rig))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::InteractiveHigh)
+        .await
+        .map_err(anyhow_z)
+        .context("declaring the heartbeat publisher")?;
+    let pub_times = Arc::clone(&send_times);
+    let sp_rec = rec_handle.clone().zip(channels.map(|c| c.setpoint_tx));
+    let (mut outbox, outbox_thread) = spawn_outbox(
+        "master-pub",
+        vec![sp_pub, torque_pub],
+        1024,
+        stop.clone(),
+        move |frame, t| {
+            if frame.topic == 0 {
+                pub_times.store(frame.seq, t);
+                if let Some((h, ch)) = &sp_rec {
+                    if let Ok(protocol::Message::Setpoint(sp)) = protocol::decode(frame.payload()) {
+                        let _ = h.submit_json(*ch, t, &sp);
+                    }
+                }
+            }
+        },
+    )?;
+    let outbox_counters = Arc::clone(outbox.counters());
+
+    // Heartbeat task; it also reports changes of the slave-ME freshness in the log.
+    let state_now = Arc::new(AtomicU8::new(0));
+    let me_stale = Arc::new(AtomicBool::new(true));
+    let hb_state = Arc::clone(&state_now);
+    let hb_stale = Arc::clone(&me_stale);
+    let hb_stop = stop.clone();
+    let hb_period = Duration::from_secs_f64(1.0 / config.heartbeat_hz);
+    let tmi_mode = config.mode == Mode::Tmi;
+    let heartbeat = tokio::spawn(async move {
+        let mut seq = 0;
+        let mut tick = tokio::time::interval(hb_period);
+        let mut reported_stale: Option<bool> = None;
+        while !hb_stop.is_stopped() {
+            tick.tick().await;
+            seq += 1;
+            let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
+            let stale = hb_stale.load(Ordering::Relaxed);
+            if tmi_mode && reported_stale != Some(stale) && (stale || reported_stale.is_some()) {
+                if stale {
+                    tracing::warn!("slave manipulability is stale: holding the null space still");
+                } else {
+                    tracing::info!("slave manipulability fresh again: TMI null-space law active");
+                }
+                reported_stale = Some(stale);
+            }
+            let hb = Heartbeat {
+                role: StationRole::Master,
+                seq,
+                sent_ns: unix_time_ns(),
+                state: wire_state(state),
+                fault: None,
+            };
+            if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {
+                let _ = hb_pub.put(bytes).await;
+            }
+        }
+    });
+
+    let (mut rec_tx, rec_rx) = handover::ring::<RecEvent>(16_384)?;
+    let feeder = match (rec_handle.clone(), channels) {
+        (Some(h), Some(ch)) => Some(spawn_feeder(h, ch, rec_rx, stop.clone())?),
+        _ => None,
+    };
+    let recording = feeder.is_some();
+
+    // Control thread.
+    let rate_hz = config.rate_hz;
+    let rt_settings = config.rt.clone();
+    let duration = cli.duration;
+    let rec_decimation = u64::from(config.record_decimation);
+    let external = config.device == Device::External;
+    let rt_stop = stop.clone();
+    let rt_state = Arc::clone(&state_now);
+    let rt_gone = Arc::clone(&slave_gone);
+    let rt_stale = Arc::clone(&me_stale);
+    let rt_thread = thread::Builder::new()
+        .name("master-rt".into())
+        .spawn(move || -> Result<_> {
+            for w in apply_rt_settings(&rt_settings) {
+                tracing::warn!("real-time setting refused: {w}");
+            }
+            let mut rt = RtLoop::new(rate_hz)?.with_stop_flag(rt_stop);
+            let mut torque_seq = 0;
+            let stats = rt.run(|tick| {
+                if duration.is_some_and(|d| tick.t_s >= d) {
+                    return std::ops::ControlFlow::Break(());
+                }
+                let mut input = MasterInput {
+                    now_s: tick.wake_ns as f64 * 1e-9,
+                    slave_gone: rt_gone.load(Ordering::Relaxed),
+                    ..MasterInput::default()
+                };
+                while let Some(cmd) = cmd_rx.pop() {
+                    match cmd {
+                        OperatorCommand::Engage => input.engage = true,
+                        OperatorCommand::Disengage => input.disengage = true,
+                        OperatorCommand::ClutchPress => input.clutch_press = true,
+                        OperatorCommand::ClutchRelease => input.clutch_release = true,
+                        OperatorCommand::ResetFault => input.fault_reset = true,
+                        OperatorCommand::SetNullSpaceMode(m) => input.set_mode = Some(m),
+                    }
+                }
+                let s = st_reader.read();
+                if s.is_published() {
+                    input.slave = Some(s.value);
+                    input.slave_is_new = s.is_new;
+                    input.slave_arrival_s = s.stamp_ns as f64 * 1e-9;
+                }
+                if external {
+                    let d = dev_reader.read();
+                    if d.is_published() {
+                        input.device = Some((d.value.q_rad, d.value.qd_radps));
+                        input.device_is_new = d.is_new;
+                        input.device_arrival_s = d.stamp_ns as f64 * 1e-9;
+                    }
+                }
+                let out = core.step(tick.t_s, &input, unix_time_ns());
+                outbox.send(0, &Message::Setpoint(out.setpoint));
+                if external {
+                    torque_seq += 1;
+                    let torque = DeviceTorque {
+                        seq: torque_seq,
+                        sent_ns: unix_time_ns(),
+                        tau_nm: out.tau,
+                        enabled: out.state.is_moving(),
+                    };
+                    outbox.send(1, &Message::DeviceTorque(torque));
+                }
+                rt_state.store(state_index(out.state), Ordering::Relaxed);
+                rt_stale.store(out.slave_me_stale, Ordering::Relaxed);
+                if recording {
+                    if let Some(t) = out.transition {
+                        rec_tx.push(RecEvent::Transition(t));
+                    }
+                    if tick.cycle % rec_decimation == 0 {
+                        rec_tx.push(RecEvent::Tick {
+                            t_s: tick.t_s,
+                            out,
+                            lateness_us: tick.lateness_ns as f64 * 1e-3,
+                        });
+                    }
+                }
+                std::ops::ControlFlow::Continue(())
+            });
+            Ok((stats, core))
+        })
+        .context("spawning the control thread")?;
+
+    let joined = tokio::task::spawn_blocking(move || rt_thread.join())
+        .await
+        .context("waiting for the control thread")?;
+    let (loop_stats, core) = match joined {
+        Ok(r) => r?,
+        Err(_) => bail!("the control thread panicked"),
+    };
+    stop.stop();
+    let _ = outbox_thread.join();
+    if let Some(f) = feeder {
+        let _ = f.join();
+    }
+    let _ = heartbeat.await;
+    let rec_report = match recorder {
+        Some(r) => Some(r.finish().context("finishing the recording")?),
+        None => None,
+    };
+    let _ = session.close().await;
+
+    let rtt = rtt.lock().map(|h| h.percentiles()).unwrap_or_default();
+    let link = LinkSummary {
+        rx: st_counters.rx.load(Ordering::Relaxed),
+        tx: outbox_counters.sent.load(Ordering::Relaxed),
+        rejected: st_counters.rejected(),
+        rejected_by: st_counters.rejected_by(),
+        seq_gaps: st_counters.seq_gaps.load(Ordering::Relaxed),
+        latency_us: rtt,
+    };
+    let transitions = core.machine().log().to_vec();
+    let st = core.stats;
+    let summary = json!({
+        "station": "master",
+        "rig": rig.as_str(),
+        "mode": config.mode.as_str(),
+        "device": match config.device { Device::Sim => "sim", Device::External => "external" },
+        "final_state": core.machine().state(),
+        "state_transitions": transitions,
+        "loop": loop_stats,
+        "link": link,
+        "slave_liveliness_lost": slave_lost_events.load(Ordering::Relaxed),
+        "null_space": {
+            "me_stale_ticks": st.me_stale_ticks,
+            "nu": st.nu.summary(),
+            "teleop_area": st.teleop_area.summary(),
+        },
+        "operator": {
+            "travelled_m": core.travelled_m(),
+            "work_j": st.work_j,
+        },
+        "control_errors": st.control_errors,
+        "device_rejected": dev_rejected.load(Ordering::Relaxed),
+        "outbox": {
+            "dropped": outbox_counters.dropped.load(Ordering::Relaxed),
+            "encode_errors": outbox_counters.encode_errors.load(Ordering::Relaxed),
+            "put_errors": outbox_counters.put_errors.load(Ordering::Relaxed),
+        },
+        "recording": rec_report,
+    });
+    if let Some(path) = &cli.summary {
+        write_json(path, &summary).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
+        "== master-station summary (rig {}, mode {})",
+        rig.as_str(),
+        config.mode.as_str()
+    );
+    let _ = writeln!(
+        text,
+        "loop      {} Hz, {} cycles, {} overruns, lateness p50 {:.1} us p99 {:.1} us max {:.1} us",
+        loop_stats.rate_hz,
+        loop_stats.cycles,
+        loop_stats.overruns,
+        loop_stats.lateness_us.p50,
+        loop_stats.lateness_us.p99,
+        loop_stats.lateness_us.max
+    );
+    let _ = writeln!(
+        text,
+        "link      tx {} rx {} rejected {} seq gaps {}; round trip p50 {:.1} us p99 {:.1} us max {:.1} us",
+        link.tx, link.rx, link.rejected, link.seq_gaps, rtt.p50, rtt.p99, rtt.max
+    );
+    let _ = writeln!(
+        text,
+        "operator  travelled {:.3} m, work {:.3} J; TMI mean {:.4}, teleop area mean {:.5}",
+        core.travelled_m(),
+        st.work_j,
+        st.nu.summary().mean,
+        st.teleop_area.summary().mean
+    );
+    let _ = writeln!(
+        text,
+        "slave     liveliness lost {} time(s); ME stale for {} engaged cycles",
+        slave_lost_events.load(Ordering::Relaxed),
+        st.me_stale_ticks
+    );
+    let _ = writeln!(
+        text,
+        "states    final {}; transitions:",
+        core.machine().state()
+    );
+    for t in &transitions {
+        let _ = writeln!(
+            text,
+            "  {:8.3} s  {} -> {} ({})",
+            t.t_s, t.from, t.to, t.reason
+        );
+    }
+    print_ignoring_broken_pipe(&text);
+    Ok(())
+}
+
+fn slave_state_json(s: &SlaveState) -> serde_json::Value {
+    json!({
+        "seq": s.seq,
+        "sent_ns": s.sent_ns,
+        "q_rad": s.q_rad.as_slice(),
+        "qd_radps": s.qd_radps.as_slice(),
+        "ee_position_m": s.ee_position_m,
+        "manipulability": s.manipulability.to_array(),
+        "state": s.state.as_str(),
+        "last_applied_setpoint_seq": s.last_applied_setpoint_seq,
+    })
+}
+
+fn master_channels(r: &Recorder) -> Result<MasterChannels> {
+    use JsonType::{Boolean, Integer, Number, NumberArray, String as Str};
+    let setpoint_tx = r.add_channel(
+        "/master/setpoint_tx",
+        "teleop.Setpoint",
+        &json_schema_object(&[
+            ("seq", Integer),
+            ("sent_ns", Integer),
+            ("position_m", NumberArray),
+            ("velocity_mps", NumberArray),
+            ("engaged", Boolean),
+            ("clutch", Boolean),
+            ("master_state", Str),
+        ]),
+    )?;
+    let slave_state_rx = r.add_channel(
+        "/master/slave_state_rx",
+        "teleop.SlaveState",
+        &json_schema_object(&[
+            ("seq", Integer),
+            ("sent_ns", Integer),
+            ("q_rad", NumberArray),
+            ("qd_radps", NumberArray),
+            ("ee_position_m", NumberArray),
+            ("manipulability", NumberArray),
+            ("state", Str),
+            ("last_applied_setpoint_seq", Integer),
+        ]),
+    )?;
+    let internal = r.add_channel(
+        "/master/internal",
+        "teleop.MasterInternal",
+        &json_schema_object(&[
+            ("t_s", Number),
+            ("state", Str),
+            ("link", Str),
+            ("device_link", Str),
+            ("q_rad", NumberArray),
+            ("qd_radps", NumberArray),
+            ("tau_nm", NumberArray),
+            ("ee_m", NumberArray),
+            ("x_ref_m", NumberArray),
+            ("f_h_n", NumberArray),
+            ("nu", Number),
+            ("mu", Number),
+            ("teleop_area", Number),
+            ("null_objective_active", Boolean),
+            ("slave_me_stale", Boolean),
+            ("lateness_us", Number),
+        ]),
+    )?;
+    let transitions = r.add_channel(
+        "/master/transitions",
+        "teleop.Transition",
+        &json_schema_object(&[("t_s", Number), ("from", Str), ("to", Str), ("reason", Str)]),
+    )?;
+    let rejected = r.add_channel(
+        "/master/rejected",
+        "teleop.Rejected",
+        &json_schema_object(&[("reason", Str), ("len", Integer)]),
+    )?;
+    Ok(MasterChannels {
+        setpoint_tx,
+        slave_state_rx,
+        internal,
+        transitions,
+        rejected,
+    })
+}
+
+fn spawn_feeder(
+    h: RecorderHandle,
+    ch: MasterChannels,
+    mut rx: RingReceiver<RecEvent>,
+    stop: StopFlag,
+) -> Result<thread::JoinHandle<()>> {
+    let handle = thread::Builder::new()
+        .name("master-rec".into())
+        .spawn(move || {
+            let drain = |rx: &mut RingReceiver<RecEvent>| {
+                rx.drain(|ev| {
+                    let now = unix_time_ns();
+                    let _ = match ev {
+                        RecEvent::Tick {
+                            t_s,
+                            out,
+                            lateness_us,
+                        } => h.submit_json(
+                            ch.internal,
+                            now,
+                            &json!({
+                                "t_s": t_s,
+                                "state": out.state,
+                                "link": out.link.as_str(),
+                                "device_link": out.device_link.as_str(),
+                                "q_rad": out.q.as_slice(),
+                                "qd_radps": out.qd.as_slice(),
+                                "tau_nm": out.tau.as_slice(),
+                                "ee_m": out.ee,
+                                "x_ref_m": out.x_ref,
+                                "f_h_n": out.f_h,
+                                // NaN is not JSON: absent values are written as 0.
+                                "nu": out.nu.unwrap_or(0.0),
+                                "mu": out.mu,
+                                "teleop_area": out.teleop_area.unwrap_or(0.0),
+                                "null_objective_active": out.null_objective_active,
+                                "slave_me_stale": out.slave_me_stale,
+                                "lateness_us": lateness_us,
+                            }),
+                        ),
+                        RecEvent::Transition(t) => h.submit_json(ch.transitions, now, &t),
+                    };
+                });
+            };
+            while !stop.is_stopped() {
+                drain(&mut rx);
+                thread::sleep(Duration::from_millis(20));
+            }
+            drain(&mut rx);
+        })
+        .context("spawning the recorder feeder")?;
+    Ok(handle)
 }

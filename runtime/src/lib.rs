@@ -9,13 +9,19 @@
 //! - [`recorder`]: an MCAP writer (JSON messages with JSON schemas, which Foxglove plots
 //!   without plugins) on its own thread, flushed at least once a second.
 //! - [`stats`]: latency histograms and the `{p50, p99, max}` summaries.
+//! - [`net`]: zenoh configuration from the shared network flags; [`outbox`]: the control
+//!   thread's lock-free path to a publisher thread; [`station`]: receive counters, summary
+//!   pieces, burst logging, signals.
 //!
 //! The control thread only ever touches [`rt`], [`handover`], [`teleop`] and [`stats`]: none of
 //! them allocate, block or do I/O in steady state. The recorder runs elsewhere.
 
 pub mod handover;
+pub mod net;
+pub mod outbox;
 pub mod recorder;
 pub mod rt;
+pub mod station;
 pub mod stats;
 pub mod teleop;
 

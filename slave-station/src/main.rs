@@ -1,6 +1,643 @@
-//! slave-station binary.
+//! Slave station: receives setpoints over Zenoh, runs the slave's position control (IK + joint
+//! PD on a simulated slave plant) in a dedicated real-time thread and publishes its state.
+//!
+//! ```text
+//! zenoh rx thread --(decode, check, handover::latest)--> control thread (RtLoop)
+//!                                                          | watchdog, state machine, IK, PD, plant
+//!     publisher thread <--(outbox ring: encoded frames)-----+
+//!     recorder feeder  <--(ring: Copy events)---------------+
+//! ```
+//!
+//! `slave-station --listen tcp/127.0.0.1:7447` runs the paper's slave with no config file.
 
-fn main() {
-    eprintln!("slave-station: not yet implemented (see issue 3)");
-    std::process::exit(2);
+mod config;
+mod core;
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use protocol::keys::{self, Rig};
+use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, StationRole, decode_as};
+use serde_json::json;
+use station_runtime::handover::{self, RingReceiver};
+use station_runtime::net::NetArgs;
+use station_runtime::outbox::spawn_outbox;
+use station_runtime::recorder::{
+    JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
+};
+use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
+use station_runtime::station::{
+    BurstLog, LinkSummary, RejectReason, RxCounters, init_tracing, print_ignoring_broken_pipe,
+    stop_on_signals, write_json,
+};
+use station_runtime::teleop::{TeleopState, Transition};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+
+use crate::config::SlaveConfig;
+use crate::core::{SlaveCore, SlaveInput, SlaveOutput, wire_state};
+
+/// Slave station of the teleoperation pair.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    /// Station configuration (TOML); defaults to the paper's slave.
+    #[arg(long, value_name = "FILE.toml")]
+    station_config: Option<PathBuf>,
+    /// Print the default station configuration and exit.
+    #[arg(long)]
+    print_default_config: bool,
+    /// Rig name (overrides the config file).
+    #[arg(long)]
+    rig: Option<String>,
+    /// Control-loop rate, Hz (overrides the config file).
+    #[arg(long)]
+    rate_hz: Option<u32>,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    duration: Option<f64>,
+    /// Record to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Write the JSON summary here on exit.
+    #[arg(long, value_name = "FILE.json")]
+    summary: Option<PathBuf>,
+    #[command(flatten)]
+    net: NetArgs,
+}
+
+/// Events from the control thread to the recorder feeder (plain data: no allocation to push).
+// Ring slots are preallocated: a large variant costs memory once, boxing would allocate on
+// the control thread.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy)]
+enum RecEvent {
+    Tick {
+        t_s: f64,
+        out: SlaveOutput,
+        lateness_us: f64,
+        last_seq: u64,
+    },
+    Tx(SlaveState),
+    Transition(Transition),
+}
+
+const STATE_NAMES: [TeleopState; 5] = [
+    TeleopState::Disabled,
+    TeleopState::Aligning,
+    TeleopState::Enabled,
+    TeleopState::Hold,
+    TeleopState::Fault,
+];
+
+fn state_index(s: TeleopState) -> u8 {
+    STATE_NAMES.iter().position(|x| *x == s).unwrap_or(0) as u8
+}
+
+fn main() -> Result<()> {
+    init_tracing();
+    let cli = Cli::parse();
+    if cli.print_default_config {
+        print!("{}", toml::to_string_pretty(&SlaveConfig::default())?);
+        return Ok(());
+    }
+    let mut config = match &cli.station_config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading station config {}", path.display()))?;
+            toml::from_str::<SlaveConfig>(&text)
+                .with_context(|| format!("parsing station config {}", path.display()))?
+        }
+        None => SlaveConfig::default(),
+    };
+    if let Some(rig) = &cli.rig {
+        config.rig.clone_from(rig);
+    }
+    if let Some(rate) = cli.rate_hz {
+        config.rate_hz = rate;
+    }
+    config.validate().context("invalid station configuration")?;
+    if let Some(d) = cli.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, got {d}");
+        }
+    }
+    let rig = Rig::new(&config.rig).context("invalid rig name")?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    runtime.block_on(run(cli, config, rig))
+}
+
+#[allow(clippy::too_many_lines)]
+async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
+    let stop = StopFlag::new();
+    stop_on_signals(stop.clone()).context("installing signal handlers")?;
+    let session = cli.net.open().await.context("opening the zenoh session")?;
+
+    // Recording.
+    let recorder = match &cli.record {
+        Some(path) => {
+            Some(Recorder::create(path).with_context(|| format!("creating {}", path.display()))?)
+        }
+        None => None,
+    };
+    let channels = match &recorder {
+        Some(r) => Some(SlaveChannels::new(r)?),
+        None => None,
+    };
+    let rec_handle: Option<RecorderHandle> = recorder.as_ref().map(Recorder::handle);
+
+    // Setpoints: zenoh rx thread -> latest buffer.
+    let (sp_writer, mut sp_reader) = handover::latest(Setpoint::default());
+    let sp_writer = Mutex::new(sp_writer);
+    let sp_counters = Arc::new(RxCounters::default());
+    let robot = control::paper::slave();
+    let sub_counters = Arc::clone(&sp_counters);
+    let sub_rec = rec_handle
+        .clone()
+        .zip(channels.as_ref().map(|c| c.setpoint_rx));
+    let reject_rec = rec_handle
+        .clone()
+        .zip(channels.as_ref().map(|c| c.rejected));
+    let burst = Mutex::new(BurstLog::new(Duration::from_secs(1)));
+    let setpoint_key = keys::setpoint(&rig);
+    let _sp_sub = session
+        .declare_subscriber(&setpoint_key)
+        .callback(move |sample| {
+            let arrival = monotonic_ns();
+            let bytes = sample.payload().to_bytes();
+            let verdict = match decode_as::<Setpoint>(&bytes) {
+                Ok(sp) if !SlaveCore::reachable(&robot, sp.position_m) => {
+                    Err(RejectReason::OutOfWorkspace)
+                }
+                Ok(sp) => Ok(sp),
+                Err(e) => Err(RejectReason::of(&e)),
+            };
+            match verdict {
+                Ok(sp) => {
+                    sub_counters.accept(sp.seq);
+                    if let Ok(mut w) = sp_writer.lock() {
+                        w.publish_at(sp, arrival);
+                    }
+                    if let Some((h, ch)) = &sub_rec {
+                        let _ = h.submit_json(*ch, unix_time_ns(), &setpoint_json(&sp, arrival));
+                    }
+                }
+                Err(why) => {
+                    sub_counters.reject(why);
+                    if let Some((h, ch)) = &reject_rec {
+                        let _ = h.submit_json(
+                            *ch,
+                            unix_time_ns(),
+                            &json!({"reason": why.as_str(), "len": bytes.len()}),
+                        );
+                    }
+                    if let Some(n) = burst.lock().ok().and_then(|mut b| b.hit()) {
+                        tracing::warn!(
+                            "rejected {n} setpoint payload(s) in the last burst (latest: {})",
+                            why.as_str()
+                        );
+                    }
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("subscribing to {setpoint_key}"))?;
+
+    // Operator commands -> ring.
+    let (cmd_tx, mut cmd_rx) = handover::ring::<OperatorCommand>(64)?;
+    let cmd_tx = Mutex::new(cmd_tx);
+    let cmd_key = keys::operator_command(&rig);
+    let _cmd_sub = session
+        .declare_subscriber(&cmd_key)
+        .callback(move |sample| {
+            if let Ok(cmd) = decode_as::<OperatorCommand>(&sample.payload().to_bytes()) {
+                if let Ok(mut tx) = cmd_tx.lock() {
+                    tx.push(cmd);
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("subscribing to {cmd_key}"))?;
+
+    // Liveliness: announce ourselves, watch the master.
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive_slave(&rig))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .context("declaring the liveliness token")?;
+    let master_gone = Arc::new(AtomicBool::new(false));
+    let gone = Arc::clone(&master_gone);
+    let _alive_sub = session
+        .liveliness()
+        .declare_subscriber(keys::alive_master(&rig))
+        .callback(move |sample| {
+            let lost = sample.kind() == SampleKind::Delete;
+            if lost {
+                tracing::warn!("master liveliness token gone");
+            }
+            gone.store(lost, Ordering::Relaxed);
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .context("subscribing to the master's liveliness")?;
+
+    // Publishers and the outbox thread.
+    let state_key = keys::slave_state(&rig);
+    let state_pub = session
+        .declare_publisher(state_key.clone())
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("declaring publisher {state_key}"))?;
+    let hb_pub = session
+        .declare_publisher(keys::slave_heartbeat(&rig))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::InteractiveHigh)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .context("declaring the heartbeat publisher")?;
+    let (mut outbox, outbox_thread) =
+        spawn_outbox("slave-pub", vec![state_pub], 1024, stop.clone(), |_, _| {})?;
+    let outbox_counters = Arc::clone(outbox.counters());
+
+    // Heartbeat task.
+    let state_now = Arc::new(AtomicU8::new(0));
+    let hb_state = Arc::clone(&state_now);
+    let hb_stop = stop.clone();
+    let hb_period = Duration::from_secs_f64(1.0 / config.heartbeat_hz);
+    let heartbeat = tokio::spawn(async move {
+        let mut seq = 0;
+        let mut tick = tokio::time::interval(hb_period);
+        while !hb_stop.is_stopped() {
+            tick.tick().await;
+            seq += 1;
+            let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
+            let hb = Heartbeat {
+                role: StationRole::Slave,
+                seq,
+                sent_ns: unix_time_ns(),
+                state: wire_state(state),
+                fault: None,
+            };
+            if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {
+                let _ = hb_pub.put(bytes).await;
+            }
+        }
+    });
+
+    // Recorder feeder.
+    let (mut rec_tx, rec_rx) = handover::ring::<RecEvent>(16_384)?;
+    let feeder = match (rec_handle.clone(), channels) {
+        (Some(h), Some(ch)) => Some(spawn_feeder(h, ch, rec_rx, stop.clone())?),
+        _ => None,
+    };
+
+    // The control thread.
+    let mut core = SlaveCore::new(&config).context("initialising the simulated slave")?;
+    let rate_hz = config.rate_hz;
+    let rt_settings = config.rt.clone();
+    let duration = cli.duration;
+    let decimation = u64::from(config.state_decimation);
+    let rec_decimation = u64::from(config.record_decimation);
+    let rt_stop = stop.clone();
+    let rt_state = Arc::clone(&state_now);
+    let rt_gone = Arc::clone(&master_gone);
+    let recording = feeder.is_some();
+    let rt_thread = thread::Builder::new()
+        .name("slave-rt".into())
+        .spawn(move || -> Result<_> {
+            for w in apply_rt_settings(&rt_settings) {
+                tracing::warn!("real-time setting refused: {w}");
+            }
+            let mut rt = RtLoop::new(rate_hz)?.with_stop_flag(rt_stop);
+            let stats = rt.run(|tick| {
+                if duration.is_some_and(|d| tick.t_s >= d) {
+                    return std::ops::ControlFlow::Break(());
+                }
+                let mut input = SlaveInput {
+                    setpoint: None,
+                    setpoint_is_new: false,
+                    arrival_s: 0.0,
+                    now_s: tick.wake_ns as f64 * 1e-9,
+                    master_gone: rt_gone.load(Ordering::Relaxed),
+                    fault_reset: false,
+                    disengage: false,
+                };
+                while let Some(cmd) = cmd_rx.pop() {
+                    match cmd {
+                        OperatorCommand::ResetFault => input.fault_reset = true,
+                        OperatorCommand::Disengage => input.disengage = true,
+                        _ => {}
+                    }
+                }
+                let s = sp_reader.read();
+                if s.is_published() {
+                    input.setpoint = Some(s.value);
+                    input.setpoint_is_new = s.is_new;
+                    input.arrival_s = s.stamp_ns as f64 * 1e-9;
+                    if s.is_new {
+                        core.last_applied_seq = s.value.seq;
+                        let now_unix = unix_time_ns();
+                        core.age.record_ns(now_unix.saturating_sub(s.value.sent_ns));
+                        core.tick_wait
+                            .record_ns(monotonic_ns().saturating_sub(s.stamp_ns));
+                    }
+                }
+                let out = core.step(tick.t_s, &input);
+                rt_state.store(state_index(out.state), Ordering::Relaxed);
+                if tick.cycle % decimation == 0 {
+                    let msg = core.state_message(&out, unix_time_ns());
+                    outbox.send(0, &Message::SlaveState(msg));
+                    if recording {
+                        rec_tx.push(RecEvent::Tx(msg));
+                    }
+                }
+                if recording {
+                    if let Some(t) = out.transition {
+                        rec_tx.push(RecEvent::Transition(t));
+                    }
+                    if tick.cycle % rec_decimation == 0 {
+                        rec_tx.push(RecEvent::Tick {
+                            t_s: tick.t_s,
+                            out,
+                            lateness_us: tick.lateness_ns as f64 * 1e-3,
+                            last_seq: core.last_applied_seq,
+                        });
+                    }
+                }
+                std::ops::ControlFlow::Continue(())
+            });
+            Ok((stats, core))
+        })
+        .context("spawning the control thread")?;
+
+    let joined = tokio::task::spawn_blocking(move || rt_thread.join())
+        .await
+        .context("waiting for the control thread")?;
+    let (loop_stats, core) = match joined {
+        Ok(r) => r?,
+        Err(_) => bail!("the control thread panicked"),
+    };
+    stop.stop();
+    let _ = outbox_thread.join();
+    if let Some(f) = feeder {
+        let _ = f.join();
+    }
+    let _ = heartbeat.await;
+    let rec_report = match recorder {
+        Some(r) => Some(r.finish().context("finishing the recording")?),
+        None => None,
+    };
+    let _ = session.close().await;
+
+    let link = LinkSummary {
+        rx: sp_counters.rx.load(Ordering::Relaxed),
+        tx: outbox_counters.sent.load(Ordering::Relaxed),
+        rejected: sp_counters.rejected(),
+        rejected_by: sp_counters.rejected_by(),
+        seq_gaps: sp_counters.seq_gaps.load(Ordering::Relaxed),
+        latency_us: core.age.percentiles(),
+    };
+    let transitions = core.machine().log().to_vec();
+    let tracking = core.tracking.summary();
+    let summary = json!({
+        "station": "slave",
+        "rig": rig.as_str(),
+        "final_state": core.machine().state(),
+        "state_transitions": transitions,
+        "loop": loop_stats,
+        "link": link,
+        "setpoint_tick_wait_us": core.tick_wait.percentiles(),
+        "tracking_error_m": tracking,
+        "hold": core.hold,
+        "ik_failures": core.ik_failures,
+        "outbox": {
+            "dropped": outbox_counters.dropped.load(Ordering::Relaxed),
+            "encode_errors": outbox_counters.encode_errors.load(Ordering::Relaxed),
+            "put_errors": outbox_counters.put_errors.load(Ordering::Relaxed),
+        },
+        "recording": rec_report,
+    });
+    if let Some(path) = &cli.summary {
+        write_json(path, &summary).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let mut text = String::new();
+    let _ = writeln!(text, "== slave-station summary (rig {})", rig.as_str());
+    let _ = writeln!(
+        text,
+        "loop      {} Hz, {} cycles, {} overruns, lateness p50 {:.1} us p99 {:.1} us max {:.1} us",
+        loop_stats.rate_hz,
+        loop_stats.cycles,
+        loop_stats.overruns,
+        loop_stats.lateness_us.p50,
+        loop_stats.lateness_us.p99,
+        loop_stats.lateness_us.max
+    );
+    let _ = writeln!(
+        text,
+        "link      rx {} tx {} rejected {} {:?} seq gaps {}; setpoint age p50 {:.1} us p99 {:.1} us",
+        link.rx,
+        link.tx,
+        link.rejected,
+        link.rejected_by,
+        link.seq_gaps,
+        link.latency_us.p50,
+        link.latency_us.p99
+    );
+    let _ = writeln!(
+        text,
+        "tracking  mean {:.3} mm, max {:.3} mm (while enabled)",
+        tracking.mean * 1e3,
+        tracking.max * 1e3
+    );
+    let _ = writeln!(
+        text,
+        "hold      {} entries, detect max {:.1} ms, drift max {:.3} mm, resume jump max {:.3} mm",
+        core.hold.entries,
+        core.hold.detect_ms_max,
+        core.hold.drift_m_max * 1e3,
+        core.hold.resume_jump_m_max * 1e3
+    );
+    let _ = writeln!(
+        text,
+        "states    final {}; transitions:",
+        core.machine().state()
+    );
+    for t in &transitions {
+        let _ = writeln!(
+            text,
+            "  {:8.3} s  {} -> {} ({})",
+            t.t_s, t.from, t.to, t.reason
+        );
+    }
+    print_ignoring_broken_pipe(&text);
+    Ok(())
+}
+
+fn setpoint_json(sp: &Setpoint, arrival_mono_ns: u64) -> serde_json::Value {
+    json!({
+        "seq": sp.seq,
+        "sent_ns": sp.sent_ns,
+        "arrival_mono_ns": arrival_mono_ns,
+        "position_m": sp.position_m,
+        "velocity_mps": sp.velocity_mps,
+        "engaged": sp.engaged,
+        "clutch": sp.clutch,
+        "master_state": sp.master_state.as_str(),
+    })
+}
+
+#[derive(Clone, Copy)]
+struct SlaveChannels {
+    setpoint_rx: station_runtime::ChannelId,
+    state_tx: station_runtime::ChannelId,
+    internal: station_runtime::ChannelId,
+    transitions: station_runtime::ChannelId,
+    rejected: station_runtime::ChannelId,
+}
+
+impl SlaveChannels {
+    fn new(r: &Recorder) -> Result<Self> {
+        use JsonType::{Boolean, Integer, Number, NumberArray, String as Str};
+        let setpoint_rx = r.add_channel(
+            "/slave/setpoint_rx",
+            "teleop.Setpoint",
+            &json_schema_object(&[
+                ("seq", Integer),
+                ("sent_ns", Integer),
+                ("arrival_mono_ns", Integer),
+                ("position_m", NumberArray),
+                ("velocity_mps", NumberArray),
+                ("engaged", Boolean),
+                ("clutch", Boolean),
+                ("master_state", Str),
+            ]),
+        )?;
+        let state_tx = r.add_channel(
+            "/slave/state_tx",
+            "teleop.SlaveState",
+            &json_schema_object(&[
+                ("seq", Integer),
+                ("sent_ns", Integer),
+                ("q_rad", NumberArray),
+                ("qd_radps", NumberArray),
+                ("ee_position_m", NumberArray),
+                ("manipulability", NumberArray),
+                ("state", Str),
+                ("last_applied_setpoint_seq", Integer),
+            ]),
+        )?;
+        let internal = r.add_channel(
+            "/slave/internal",
+            "teleop.SlaveInternal",
+            &json_schema_object(&[
+                ("t_s", Number),
+                ("state", Str),
+                ("link", Str),
+                ("q_rad", NumberArray),
+                ("qd_radps", NumberArray),
+                ("ee_m", NumberArray),
+                ("x_cmd_m", NumberArray),
+                ("tracking_error_m", Number),
+                ("alignment_error_m", Number),
+                ("lateness_us", Number),
+                ("last_applied_setpoint_seq", Integer),
+            ]),
+        )?;
+        let transitions = r.add_channel(
+            "/slave/transitions",
+            "teleop.Transition",
+            &json_schema_object(&[("t_s", Number), ("from", Str), ("to", Str), ("reason", Str)]),
+        )?;
+        let rejected = r.add_channel(
+            "/slave/rejected",
+            "teleop.Rejected",
+            &json_schema_object(&[("reason", Str), ("len", Integer)]),
+        )?;
+        Ok(Self {
+            setpoint_rx,
+            state_tx,
+            internal,
+            transitions,
+            rejected,
+        })
+    }
+}
+
+fn spawn_feeder(
+    h: RecorderHandle,
+    ch: SlaveChannels,
+    mut rx: RingReceiver<RecEvent>,
+    stop: StopFlag,
+) -> Result<thread::JoinHandle<()>> {
+    let handle = thread::Builder::new()
+        .name("slave-rec".into())
+        .spawn(move || {
+            let drain = |rx: &mut RingReceiver<RecEvent>| {
+                rx.drain(|ev| {
+                    let now = unix_time_ns();
+                    let _ = match ev {
+                        RecEvent::Tick {
+                            t_s,
+                            out,
+                            lateness_us,
+                            last_seq,
+                        } => h.submit_json(
+                            ch.internal,
+                            now,
+                            &json!({
+                                "t_s": t_s,
+                                "state": out.state,
+                                "link": out.link.as_str(),
+                                "q_rad": out.q,
+                                "qd_radps": out.qd,
+                                "ee_m": out.ee,
+                                "x_cmd_m": out.x_cmd,
+                                "tracking_error_m": out.tracking_error_m,
+                                "alignment_error_m": out.alignment_error_m,
+                                "lateness_us": lateness_us,
+                                "last_applied_setpoint_seq": last_seq,
+                            }),
+                        ),
+                        RecEvent::Tx(s) => h.submit_json(
+                            ch.state_tx,
+                            now,
+                            &json!({
+                                "seq": s.seq,
+                                "sent_ns": s.sent_ns,
+                                "q_rad": s.q_rad.as_slice(),
+                                "qd_radps": s.qd_radps.as_slice(),
+                                "ee_position_m": s.ee_position_m,
+                                "manipulability": s.manipulability.to_array(),
+                                "state": s.state.as_str(),
+                                "last_applied_setpoint_seq": s.last_applied_setpoint_seq,
+                            }),
+                        ),
+                        RecEvent::Transition(t) => h.submit_json(ch.transitions, now, &t),
+                    };
+                });
+            };
+            while !stop.is_stopped() {
+                drain(&mut rx);
+                thread::sleep(Duration::from_millis(20));
+            }
+            drain(&mut rx);
+        })
+        .context("spawning the recorder feeder")?;
+    Ok(handle)
 }

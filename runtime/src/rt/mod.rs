@@ -2,7 +2,8 @@
 //!
 //! Deadline `k` is `start + k * 1e9 / rate_hz` nanoseconds on the monotonic clock, computed
 //! from the start every time, so the loop never drifts (not even by the rounding of the period).
-//! The thread sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`. When a cycle ends
+//! The thread sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` with its timer
+//! slack lowered to 1 ns (`PR_SET_TIMERSLACK`; the 50 us default shows up as lateness). When a cycle ends
 //! after the next deadline (an overrun) the loop skips to the first deadline still in the future
 //! and counts the overrun and the deadlines skipped; it never runs a burst of catch-up ticks.
 //! Lateness (wake time minus deadline) goes into a histogram created before the loop starts, so
@@ -243,6 +244,9 @@ impl RtLoop {
         F: FnMut(&Tick) -> ControlFlow<()>,
     {
         self.lateness.reset();
+        // The default 50 us timer slack would show up as lateness on every tick. Failing to
+        // lower it only costs precision, so it is not an error.
+        let _ = sys::set_timer_slack_ns(1);
         let period_s = 1.0 / f64::from(self.rate_hz);
         let start = sys::now_ns();
         let mut k: u64 = 0;

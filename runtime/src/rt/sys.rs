@@ -9,6 +9,26 @@
 
 use std::io;
 
+/// Sets the calling thread's timer slack (Linux `PR_SET_TIMERSLACK`): the kernel may delay a
+/// timed wake-up by up to this much to batch wake-ups; the default is 50 us.
+#[cfg(target_os = "linux")]
+pub(crate) fn set_timer_slack_ns(ns: u64) -> io::Result<()> {
+    let ns = libc::c_ulong::try_from(ns.max(1)).unwrap_or(1);
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument and no pointers.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns, 0, 0, 0) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Timer slack is a Linux notion; elsewhere this does nothing.
+#[cfg(not(target_os = "linux"))]
+pub(crate) fn set_timer_slack_ns(_ns: u64) -> io::Result<()> {
+    Ok(())
+}
+
 /// Monotonic time in nanoseconds (CLOCK_MONOTONIC on Linux).
 #[cfg(target_os = "linux")]
 pub(crate) fn now_ns() -> u64 {

@@ -1,0 +1,262 @@
+//! The master station's TOML configuration (`--station-config FILE.toml`).
+//!
+//! Every field has a default (the paper's setting), unknown fields are rejected, units are in
+//! the names. `master-station --print-default-config` prints it.
+
+use serde::{Deserialize, Serialize};
+use station_runtime::rt::RtSettings;
+use station_runtime::teleop::TeleopConfig;
+
+/// Which master and null-space law.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Redundant 4-DoF master, null space minimises the TMI (the paper's proposal).
+    Tmi,
+    /// Redundant 4-DoF master, null space maximises its own Yoshikawa index.
+    Yoshikawa,
+    /// The 2-DoF "Rehab" master (last two joints locked), no null space.
+    Rehab,
+}
+
+impl Mode {
+    /// Lower-case name.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Tmi => "tmi",
+            Self::Yoshikawa => "yoshikawa",
+            Self::Rehab => "rehab",
+        }
+    }
+}
+
+/// Where the master's joint state comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Device {
+    /// The simulated master robot driven by the simulated operator.
+    Sim,
+    /// A device driver publishing `DeviceJointState` and applying `DeviceTorque` over Zenoh.
+    External,
+}
+
+/// Master-to-task registration: `x_task = scale * R(rotation) * x_master + offset`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegistrationConfig {
+    /// Rotation of the master frame in the task frame, rad.
+    pub rotation_rad: f64,
+    /// Motion scale, task metres per master metre.
+    pub motion_scale: f64,
+    /// Task-frame position of the master frame's origin, m.
+    pub offset_m: [f64; 2],
+}
+
+impl Default for RegistrationConfig {
+    fn default() -> Self {
+        Self {
+            rotation_rad: 0.0,
+            motion_scale: 1.0,
+            offset_m: [0.0, 0.0],
+        }
+    }
+}
+
+/// The simulated operator: a PD pulling the hand towards a reference that moves along the path
+/// (in the task frame) at constant speed, back and forth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorConfig {
+    /// Stiffness of the operator's hand, N/m.
+    pub kp_n_per_m: f64,
+    /// Damping of the operator's hand, N s/m.
+    pub kd_ns_per_m: f64,
+    /// Reference speed along the path, m/s (the paper: 2 cm/s).
+    pub speed_mps: f64,
+    /// A CSV of `x,y` task-frame points in metres; empty: the paper's W path.
+    pub path_csv: String,
+}
+
+impl Default for OperatorConfig {
+    fn default() -> Self {
+        Self {
+            kp_n_per_m: 60.0,
+            kd_ns_per_m: 6.0,
+            speed_mps: 0.02,
+            path_csv: String::new(),
+        }
+    }
+}
+
+/// Master station configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MasterConfig {
+    /// Rig name: the `<rig>` of every key expression.
+    pub rig: String,
+    /// Control-loop rate, Hz.
+    pub rate_hz: u32,
+    /// Heartbeat rate, Hz.
+    pub heartbeat_hz: f64,
+    /// Leave ENABLED for HOLD at most this long after the last slave state, ms.
+    pub watchdog_budget_ms: f64,
+    /// Master model and null-space law.
+    pub mode: Mode,
+    /// Simulated or external master device.
+    pub device: Device,
+    /// Engage at start (otherwise wait for an `Engage` operator command).
+    pub auto_engage: bool,
+    /// Record the internal state every this many control cycles (>= 1).
+    pub record_decimation: u32,
+    /// RK4 substeps of the simulated master per control cycle.
+    pub plant_substeps: u32,
+    /// Registration of the master into the task frame.
+    pub registration: RegistrationConfig,
+    /// The simulated operator.
+    pub operator: OperatorConfig,
+    /// State-machine tolerances.
+    pub teleop: TeleopConfig,
+    /// Real-time settings of the control thread.
+    pub rt: RtSettings,
+}
+
+impl Default for MasterConfig {
+    fn default() -> Self {
+        Self {
+            rig: protocol::keys::DEFAULT_RIG.to_owned(),
+            rate_hz: 1000,
+            heartbeat_hz: 10.0,
+            watchdog_budget_ms: 20.0,
+            mode: Mode::Tmi,
+            device: Device::Sim,
+            auto_engage: true,
+            record_decimation: 1,
+            plant_substeps: 2,
+            registration: RegistrationConfig::default(),
+            operator: OperatorConfig::default(),
+            teleop: TeleopConfig::default(),
+            rt: RtSettings::default(),
+        }
+    }
+}
+
+/// A configuration value out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config `{field}`: {why}")]
+pub struct ConfigError {
+    /// Field name.
+    pub field: &'static str,
+    /// What is wrong.
+    pub why: String,
+}
+
+fn positive(field: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            field,
+            why: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+impl MasterConfig {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        protocol::keys::Rig::new(&self.rig).map_err(|e| ConfigError {
+            field: "rig",
+            why: e.to_string(),
+        })?;
+        if self.rate_hz == 0 || self.rate_hz > station_runtime::RtLoop::MAX_RATE_HZ {
+            return Err(ConfigError {
+                field: "rate_hz",
+                why: format!("must be 1..=20000, got {}", self.rate_hz),
+            });
+        }
+        if self.record_decimation == 0 {
+            return Err(ConfigError {
+                field: "record_decimation",
+                why: "must be >= 1".into(),
+            });
+        }
+        if self.plant_substeps == 0 || self.plant_substeps > 100 {
+            return Err(ConfigError {
+                field: "plant_substeps",
+                why: "must be 1..=100".into(),
+            });
+        }
+        positive("heartbeat_hz", self.heartbeat_hz)?;
+        positive("watchdog_budget_ms", self.watchdog_budget_ms)?;
+        positive("registration.motion_scale", self.registration.motion_scale)?;
+        positive("operator.kp_n_per_m", self.operator.kp_n_per_m)?;
+        positive("operator.kd_ns_per_m", self.operator.kd_ns_per_m)?;
+        positive("operator.speed_mps", self.operator.speed_mps)?;
+        let r = &self.registration;
+        if !(r.rotation_rad.is_finite() && r.offset_m.iter().all(|v| v.is_finite())) {
+            return Err(ConfigError {
+                field: "registration",
+                why: "rotation and offset must be finite".into(),
+            });
+        }
+        let period_ms = 1e3 / f64::from(self.rate_hz);
+        if self.watchdog_budget_ms <= 2.0 * period_ms {
+            return Err(ConfigError {
+                field: "watchdog_budget_ms",
+                why: format!(
+                    "{} ms is not more than two control periods ({period_ms} ms each)",
+                    self.watchdog_budget_ms
+                ),
+            });
+        }
+        self.teleop.validate().map_err(|e| ConfigError {
+            field: "teleop",
+            why: e.to_string(),
+        })
+    }
+
+    /// Watchdog timeout, s: the budget minus two control periods.
+    #[must_use]
+    pub fn watchdog_timeout_s(&self) -> f64 {
+        self.watchdog_budget_ms * 1e-3 - 2.0 / f64::from(self.rate_hz)
+    }
+
+    /// The registration as the control crate's type.
+    #[must_use]
+    pub fn registration(&self) -> control::Registration {
+        let r = &self.registration;
+        control::Registration::new(r.rotation_rad, r.motion_scale, r.offset_m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_round_trips_through_toml_and_validates() {
+        let d = MasterConfig::default();
+        d.validate().unwrap();
+        let text = toml::to_string_pretty(&d).unwrap();
+        let back: MasterConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, d);
+    }
+
+    #[test]
+    fn typos_and_bad_values_are_rejected() {
+        assert!(toml::from_str::<MasterConfig>("mode = \"tmi2\"").is_err());
+        assert!(toml::from_str::<MasterConfig>("[operator]\nspeed = 1.0").is_err());
+        let c: MasterConfig = toml::from_str("[registration]\nmotion_scale = 0.0").unwrap();
+        assert!(c.validate().is_err());
+        let c: MasterConfig = toml::from_str("rig = \"\"").unwrap();
+        assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn shipped_example_config_loads() {
+        let text = include_str!("../master.example.toml");
+        let c: MasterConfig = toml::from_str(text).unwrap();
+        c.validate().unwrap();
+    }
+}

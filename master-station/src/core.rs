@@ -1,0 +1,462 @@
+//! The master's control step, free of I/O: slave state in, master torques and the setpoint out.
+//! Generic over the master's joint count (4 for the redundant master, 2 for "rehab"). The
+//! control thread calls [`MasterCore::step`] once per tick; it never allocates.
+
+use control::nalgebra::{Matrix2, SVector, Vector2};
+use control::{MasterController, MasterGains, NullSpaceMode, Registration, TorquePlant};
+use protocol::{JointVec, Setpoint, SlaveState};
+use station_runtime::stats::RunningMeanMax;
+use station_runtime::teleop::{
+    Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition, Watchdog,
+};
+
+use crate::config::{Device, MasterConfig, Mode};
+use crate::operator::Operator;
+
+/// What the control thread hands to [`MasterCore::step`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MasterInput {
+    /// Newest valid slave state, if any.
+    pub slave: Option<SlaveState>,
+    /// It arrived since the previous tick.
+    pub slave_is_new: bool,
+    /// Its arrival time, monotonic s.
+    pub slave_arrival_s: f64,
+    /// Now, monotonic s.
+    pub now_s: f64,
+    /// The slave's liveliness token is gone.
+    pub slave_gone: bool,
+    /// Operator commands that arrived this tick.
+    pub engage: bool,
+    /// Disengage command.
+    pub disengage: bool,
+    /// Clutch press command.
+    pub clutch_press: bool,
+    /// Clutch release command.
+    pub clutch_release: bool,
+    /// Fault reset command.
+    pub fault_reset: bool,
+    /// Null-space mode change command.
+    pub set_mode: Option<protocol::NullSpaceMode>,
+    /// External device joint state (positions, rates), if any was received.
+    pub device: Option<(JointVec, JointVec)>,
+    /// It arrived since the previous tick.
+    pub device_is_new: bool,
+    /// Its arrival time, monotonic s.
+    pub device_arrival_s: f64,
+}
+
+/// What one step produced (plain data, for the outbox and the recorder).
+#[derive(Debug, Clone, Copy)]
+pub struct MasterStep {
+    /// State after the step.
+    pub state: TeleopState,
+    /// Transition made, if any.
+    pub transition: Option<Transition>,
+    /// The setpoint to send.
+    pub setpoint: Setpoint,
+    /// Joint torques commanded, N m.
+    pub tau: JointVec,
+    /// Joint positions, rad.
+    pub q: JointVec,
+    /// Joint rates, rad/s.
+    pub qd: JointVec,
+    /// End-effector, master frame, m.
+    pub ee: [f64; 2],
+    /// Operator reference, task frame, m.
+    pub x_ref: [f64; 2],
+    /// Hand force, master frame, N.
+    pub f_h: [f64; 2],
+    /// TMI (when the slave ME was fresh and both ellipsoids regular).
+    pub nu: Option<f64>,
+    /// Yoshikawa index of the (penalised) master.
+    pub mu: f64,
+    /// Teleoperation-ellipsoid area.
+    pub teleop_area: Option<f64>,
+    /// The null-space objective acted (false: held still by damping).
+    pub null_objective_active: bool,
+    /// The slave ME was stale, so the null space was held still.
+    pub slave_me_stale: bool,
+    /// Slave-state link status.
+    pub link: LinkStatus,
+    /// Device link status (always ok in simulation).
+    pub device_link: LinkStatus,
+}
+
+/// Running statistics for the summary.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MasterStats {
+    /// Ticks with a stale slave ME while engaged (null space held).
+    pub me_stale_ticks: u64,
+    /// TMI while enabled.
+    pub nu: RunningMeanMax,
+    /// Teleoperation-ellipsoid area while enabled.
+    pub teleop_area: RunningMeanMax,
+    /// Operator work `int F_h . xd dt`, J.
+    pub work_j: f64,
+    /// Controller errors (singularity, non-finite state).
+    pub control_errors: u64,
+    /// Mode-change commands that do not apply (rehab has no null space).
+    pub ignored_mode_changes: u64,
+}
+
+/// Everything the master's control thread owns.
+pub struct MasterCore<const N: usize> {
+    controller: MasterController<N>,
+    plant: Option<TorquePlant<N>>,
+    operator: Option<Operator>,
+    machine: TeleopMachine,
+    watchdog: Watchdog,
+    device_watchdog: Watchdog,
+    clutch: Clutch<2>,
+    registration: Registration,
+    dt_s: f64,
+    seq: u64,
+    want_engaged: bool,
+    clutch_pressed: bool,
+    q: SVector<f64, N>,
+    qd: SVector<f64, N>,
+    /// Statistics.
+    pub stats: MasterStats,
+}
+
+/// The master could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum CoreError {
+    /// The operator's path start is outside the master's workspace.
+    #[error("the path start ({x:.3}, {y:.3}) m is not reachable by the master: {source}")]
+    Unreachable {
+        /// Task-frame x.
+        x: f64,
+        /// Task-frame y.
+        y: f64,
+        /// IK's explanation.
+        source: control::IkError,
+    },
+    /// Bad tolerances or timeout.
+    #[error(transparent)]
+    Teleop(#[from] station_runtime::teleop::TeleopConfigError),
+}
+
+fn jv<const N: usize>(v: &SVector<f64, N>) -> JointVec {
+    JointVec::from_slice(v.as_slice()).unwrap_or_default()
+}
+
+impl<const N: usize> MasterCore<N> {
+    /// A master at rest with its end-effector on the operator's path start.
+    pub fn new(
+        config: &MasterConfig,
+        robot: control::PlanarRobot<N>,
+        seed: SVector<f64, N>,
+        operator: Option<Operator>,
+    ) -> Result<Self, CoreError> {
+        let registration = config.registration();
+        let mode = match config.mode {
+            Mode::Tmi => NullSpaceMode::Tmi,
+            Mode::Yoshikawa => NullSpaceMode::Yoshikawa,
+            Mode::Rehab => NullSpaceMode::Off,
+        };
+        let controller = MasterController::new(robot, MasterGains::paper(), registration, mode);
+        let q0 = match &operator {
+            Some(op) => {
+                let start = op.path().start();
+                let target = registration.point_to_master(&start);
+                robot.inverse_kinematics(&target, &seed).map_err(|source| {
+                    CoreError::Unreachable {
+                        x: start.x,
+                        y: start.y,
+                        source,
+                    }
+                })?
+            }
+            None => seed,
+        };
+        let plant = (config.device == Device::Sim)
+            .then(|| TorquePlant::new(robot, q0, config.plant_substeps as usize));
+        Ok(Self {
+            controller,
+            plant,
+            operator,
+            machine: TeleopMachine::try_new(config.teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?,
+            watchdog: Watchdog::new(config.watchdog_timeout_s())?,
+            device_watchdog: Watchdog::new(config.watchdog_timeout_s())?,
+            clutch: Clutch::new(),
+            registration,
+            dt_s: 1.0 / f64::from(config.rate_hz),
+            seq: 0,
+            want_engaged: config.auto_engage,
+            clutch_pressed: false,
+            q: q0,
+            qd: SVector::zeros(),
+            stats: MasterStats::default(),
+        })
+    }
+
+    /// The state machine.
+    #[must_use]
+    pub fn machine(&self) -> &TeleopMachine {
+        &self.machine
+    }
+
+    /// Operator distance travelled along the path, m.
+    #[must_use]
+    pub fn travelled_m(&self) -> f64 {
+        self.operator.as_ref().map_or(0.0, |o| o.travelled_m)
+    }
+
+    /// One control cycle. Never allocates.
+    #[allow(clippy::too_many_lines)]
+    pub fn step(&mut self, t_s: f64, input: &MasterInput, sent_ns: u64) -> MasterStep {
+        // Commands.
+        if input.engage {
+            self.want_engaged = true;
+        }
+        if input.disengage {
+            self.want_engaged = false;
+        }
+        if input.clutch_press {
+            self.clutch_pressed = true;
+        }
+        if input.clutch_release {
+            self.clutch_pressed = false;
+        }
+        if let Some(m) = input.set_mode {
+            match (self.controller.mode, m) {
+                (NullSpaceMode::Off, _) | (_, protocol::NullSpaceMode::Rehab) => {
+                    self.stats.ignored_mode_changes += 1;
+                }
+                (_, protocol::NullSpaceMode::Tmi) => self.controller.mode = NullSpaceMode::Tmi,
+                (_, protocol::NullSpaceMode::Yoshikawa) => {
+                    self.controller.mode = NullSpaceMode::Yoshikawa;
+                }
+            }
+        }
+        // Links.
+        if input.slave_is_new {
+            self.watchdog.feed(input.slave_arrival_s);
+        }
+        let link = match self.watchdog.check(input.now_s).status {
+            LinkStatus::Ok => LinkStatus::Ok,
+            _ if input.slave_gone => LinkStatus::Lost,
+            other => other,
+        };
+        let mut non_finite = false;
+        let device_link = if self.plant.is_some() {
+            LinkStatus::Ok
+        } else {
+            if input.device_is_new {
+                self.device_watchdog.feed(input.device_arrival_s);
+            }
+            if let Some((q, qd)) = input.device {
+                if q.len() == N && qd.len() == N {
+                    self.q = SVector::from_column_slice(q.as_slice());
+                    self.qd = SVector::from_column_slice(qd.as_slice());
+                } else {
+                    non_finite = true;
+                }
+            }
+            self.device_watchdog.check(input.now_s).status
+        };
+        if let Some(p) = &self.plant {
+            self.q = p.state.q;
+            self.qd = p.state.qd;
+        }
+        // The machine looks at the worse of the two links.
+        let machine_link = match (link, device_link) {
+            (LinkStatus::Ok, LinkStatus::Ok) => LinkStatus::Ok,
+            (LinkStatus::Lost, _) | (_, LinkStatus::Lost) => LinkStatus::Lost,
+            _ => LinkStatus::Stale,
+        };
+        let slave_fresh = input.slave.filter(|_| link.is_ok());
+        let slave_enabled = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Enabled);
+        let machine_input = TeleopInput {
+            engage: self.want_engaged,
+            disengage: !self.want_engaged,
+            fault_reset: input.fault_reset,
+            clutch_pressed: self.clutch_pressed,
+            link: machine_link,
+            alignment_error_m: if slave_enabled { 0.0 } else { 1.0 },
+            tracking_error_m: 0.0,
+            limit_violation: false,
+            non_finite,
+        };
+        let mut transition = self.machine.step(t_s, &machine_input);
+        let mut state = self.machine.state();
+
+        // Control law, with the slave ME only while it is fresh.
+        let slave_me: Option<Matrix2<f64>> = slave_fresh.map(|s| {
+            let m = s.manipulability.to_matrix();
+            Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1])
+        });
+        let slave_me_stale = slave_me.is_none();
+        if slave_me_stale && state.is_engaged() {
+            self.stats.me_stale_ticks += 1;
+        }
+        let out = self
+            .controller
+            .compute(&self.q, &self.qd, slave_me.as_ref());
+        let (tau, ee, xd, nu, mu, area, active) = match out {
+            Ok(o) => (
+                o.tau,
+                o.ee,
+                o.ee_velocity,
+                o.nu,
+                o.yoshikawa,
+                o.teleop_area,
+                o.null_objective_active,
+            ),
+            Err(_) => {
+                self.stats.control_errors += 1;
+                let fi = TeleopInput {
+                    non_finite: true,
+                    ..machine_input
+                };
+                if let Some(tr) = self.machine.step(t_s, &fi) {
+                    transition = transition.or(Some(tr));
+                    state = self.machine.state();
+                }
+                let ee = self.controller.robot.forward(&self.q);
+                (
+                    SVector::zeros(),
+                    ee,
+                    Vector2::zeros(),
+                    None,
+                    0.0,
+                    None,
+                    false,
+                )
+            }
+        };
+        if state == TeleopState::Enabled {
+            if let Some(v) = nu {
+                self.stats.nu.record(v);
+            }
+            if let Some(a) = area {
+                self.stats.teleop_area.record(a);
+            }
+        }
+        // Simulated operator and plant.
+        let mut x_ref_task = self.registration.point_to_task(&ee);
+        let mut f_h = Vector2::zeros();
+        if let (Some(op), Some(plant)) = (self.operator.as_mut(), self.plant.as_mut()) {
+            let moving = state == TeleopState::Enabled && !self.clutch_pressed;
+            let (x_ref, v_ref) = op.reference(moving, self.dt_s);
+            x_ref_task = x_ref;
+            let x_ref_m = self.registration.point_to_master(&x_ref);
+            let v_ref_m = self.registration.vector_to_master(&v_ref);
+            f_h = op.force(&x_ref_m, &v_ref_m, &ee, &xd);
+            self.stats.work_j += f_h.dot(&xd) * self.dt_s;
+            if plant.step(&tau, &f_h, self.dt_s).is_err() {
+                self.stats.control_errors += 1;
+            }
+        }
+        // Setpoint in the task frame, through the clutch.
+        let mapped = self.registration.point_to_task(&ee);
+        let position = self
+            .clutch
+            .update(self.clutch_pressed, [mapped.x, mapped.y])
+            .unwrap_or([mapped.x, mapped.y]);
+        let v = if self.clutch_pressed {
+            Vector2::zeros()
+        } else {
+            self.registration.vector_to_task(&xd)
+        };
+        self.seq += 1;
+        let setpoint = Setpoint {
+            seq: self.seq,
+            sent_ns,
+            position_m: position,
+            velocity_mps: [v.x, v.y],
+            engaged: state.is_engaged(),
+            clutch: self.clutch_pressed,
+            master_state: crate::wire_state(state),
+        };
+        MasterStep {
+            state,
+            transition,
+            setpoint,
+            tau: jv(&tau),
+            q: jv(&self.q),
+            qd: jv(&self.qd),
+            ee: [ee.x, ee.y],
+            x_ref: [x_ref_task.x, x_ref_task.y],
+            f_h: [f_h.x, f_h.y],
+            nu,
+            mu,
+            teleop_area: area,
+            null_objective_active: active,
+            slave_me_stale,
+            link,
+            device_link,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::operator::Path;
+
+    fn slave_state(state: protocol::TeleopState) -> SlaveState {
+        let s = control::paper::slave();
+        let q = SVector::<f64, 2>::new(0.0, 0.4);
+        let m = s.ellipsoid(&q, Some(20.0)).me;
+        SlaveState {
+            seq: 1,
+            manipulability: protocol::Spd2::new(m[(0, 0)], m[(0, 1)], m[(1, 1)]).unwrap(),
+            state,
+            ..SlaveState::default()
+        }
+    }
+
+    #[test]
+    fn engages_follows_and_holds_on_stale_slave() {
+        let config = MasterConfig::default();
+        let op = Operator::new(Path::w_path(), 60.0, 6.0, 0.02);
+        let mut core = MasterCore::new(
+            &config,
+            control::paper::master(),
+            SVector::from(control::paper::MASTER_Q0),
+            Some(op),
+        )
+        .unwrap();
+        let mut state = TeleopState::Disabled;
+        for k in 0..1000 {
+            let t = k as f64 * 1e-3;
+            let slave = slave_state(if k < 100 {
+                protocol::TeleopState::Aligning
+            } else {
+                protocol::TeleopState::Enabled
+            });
+            let input = MasterInput {
+                slave: Some(slave),
+                slave_is_new: true,
+                slave_arrival_s: t,
+                now_s: t,
+                ..MasterInput::default()
+            };
+            let out = core.step(t, &input, 0);
+            state = out.state;
+            assert!(out.setpoint.position_m.iter().all(|v| v.is_finite()));
+        }
+        assert_eq!(state, TeleopState::Enabled);
+        assert!(core.travelled_m() > 0.015, "{}", core.travelled_m());
+        // Slave states stop: HOLD within the budget, null space held.
+        let mut held_at = None;
+        for k in 1000..1100 {
+            let t = k as f64 * 1e-3;
+            let input = MasterInput {
+                slave: Some(slave_state(protocol::TeleopState::Enabled)),
+                now_s: t,
+                ..MasterInput::default()
+            };
+            let out = core.step(t, &input, 0);
+            if out.state == TeleopState::Hold && held_at.is_none() {
+                held_at = Some(t);
+                assert!(out.slave_me_stale);
+            }
+        }
+        let held_at = held_at.expect("went to hold");
+        assert!(held_at - 0.999 <= 0.020, "{held_at}");
+    }
+}

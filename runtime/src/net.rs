@@ -1,0 +1,238 @@
+//! Zenoh session set-up shared by the stations: one flattened set of network flags
+//! ([`NetArgs`]) turned into a [`zenoh::Config`] with errors instead of panics.
+//!
+//! The flags follow zenoh's own `examples/src/lib.rs` `CommonArgs` (config file, `--mode`,
+//! `-e/--connect`, `-l/--listen`, `--cfg KEY:VALUE`), with one deliberate difference:
+//! **multicast scouting is off by default**. Two stations on one machine (and the integration
+//! tests running several pairs side by side) must only find each other through the endpoints
+//! they are given, never through a stray peer on the LAN. Pass `--multicast-scouting` to turn
+//! it back on; `--no-multicast-scouting` is accepted and is the default.
+//!
+//! ```
+//! use clap::Parser;
+//! use station_runtime::net::NetArgs;
+//!
+//! #[derive(Parser)]
+//! struct Cli {
+//!     #[command(flatten)]
+//!     net: NetArgs,
+//! }
+//! let cli = Cli::parse_from(["x", "--listen", "tcp/127.0.0.1:0", "--mode", "peer"]);
+//! let config = cli.net.zenoh_config().unwrap();
+//! assert!(config.to_string().contains("127.0.0.1"));
+//! assert!(Cli::try_parse_from(["x", "--mode", "satellite"]).is_err());
+//! ```
+
+use std::path::PathBuf;
+
+use zenoh::Config;
+
+/// Why a Zenoh configuration or session could not be set up.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NetError {
+    /// The `--config` JSON5 file could not be read or parsed.
+    #[error("zenoh config file {path}: {reason}")]
+    ConfigFile {
+        /// The file given.
+        path: PathBuf,
+        /// Zenoh's explanation.
+        reason: String,
+    },
+    /// A configuration key could not be set to the value given.
+    #[error("zenoh config `{key}` = {value}: {reason}")]
+    ConfigValue {
+        /// Config path, e.g. `connect/endpoints`.
+        key: String,
+        /// The JSON5 value.
+        value: String,
+        /// Zenoh's explanation.
+        reason: String,
+    },
+    /// A `--cfg` argument is not `KEY:VALUE`.
+    #[error("`--cfg {0}`: expected KEY:VALUE")]
+    CfgSyntax(String),
+    /// The session could not be opened (e.g. a `--listen` port is taken, an endpoint is
+    /// malformed).
+    #[error("could not open the zenoh session: {0}")]
+    Open(String),
+    /// A publisher, subscriber or token could not be declared.
+    #[error("could not declare {what} on `{key}`: {reason}")]
+    Declare {
+        /// Publisher, subscriber, liveliness token...
+        what: &'static str,
+        /// Key expression.
+        key: String,
+        /// Zenoh's explanation.
+        reason: String,
+    },
+}
+
+/// Zenoh session mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Peer-to-peer (the default).
+    Peer,
+    /// Client of a router or peer.
+    Client,
+    /// Router.
+    Router,
+}
+
+impl Mode {
+    /// The name zenoh's config uses.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Peer => "peer",
+            Self::Client => "client",
+            Self::Router => "router",
+        }
+    }
+}
+
+/// Network flags shared by every station binary (`#[command(flatten)]`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
+pub struct NetArgs {
+    /// A zenoh JSON5 configuration file (applied first; the flags below override it).
+    #[arg(long = "config", value_name = "FILE.json5")]
+    pub config: Option<PathBuf>,
+    /// Zenoh session mode [default: peer, or the config file's].
+    #[arg(long, value_enum)]
+    pub mode: Option<Mode>,
+    /// Endpoint to connect to, e.g. `tcp/127.0.0.1:7447` (repeatable).
+    #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. `tcp/127.0.0.1:7447` (repeatable).
+    #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Enable zenoh's multicast scouting (off by default: peers only meet through the
+    /// endpoints given).
+    #[arg(long, overrides_with = "no_multicast_scouting")]
+    pub multicast_scouting: bool,
+    /// Disable multicast scouting (the default; accepted for symmetry with zenoh's examples).
+    #[arg(long, overrides_with = "multicast_scouting")]
+    pub no_multicast_scouting: bool,
+    /// Any other zenoh config change as `KEY:VALUE` (VALUE in JSON5), e.g.
+    /// `--cfg 'transport/unicast/lowlatency:true'` (repeatable).
+    #[arg(long, value_name = "KEY:VALUE")]
+    pub cfg: Vec<String>,
+}
+
+fn insert(config: &mut Config, key: &str, value: String) -> Result<(), NetError> {
+    config
+        .insert_json5(key, &value)
+        .map_err(|e| NetError::ConfigValue {
+            key: key.to_owned(),
+            value,
+            reason: e.to_string(),
+        })
+}
+
+fn json_strings(items: &[String]) -> String {
+    serde_json::Value::from(items.to_vec()).to_string()
+}
+
+impl NetArgs {
+    /// Builds the zenoh configuration: the file (if any), then the flags.
+    pub fn zenoh_config(&self) -> Result<Config, NetError> {
+        let mut config = match &self.config {
+            Some(path) => Config::from_file(path).map_err(|e| NetError::ConfigFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?,
+            None => Config::default(),
+        };
+        if let Some(mode) = self.mode {
+            insert(
+                &mut config,
+                "mode",
+                serde_json::Value::from(mode.as_str()).to_string(),
+            )?;
+        }
+        if !self.connect.is_empty() {
+            insert(
+                &mut config,
+                "connect/endpoints",
+                json_strings(&self.connect),
+            )?;
+        }
+        if !self.listen.is_empty() {
+            insert(&mut config, "listen/endpoints", json_strings(&self.listen))?;
+        }
+        insert(
+            &mut config,
+            "scouting/multicast/enabled",
+            (self.multicast_scouting && !self.no_multicast_scouting).to_string(),
+        )?;
+        for kv in &self.cfg {
+            let (key, value) = kv
+                .split_once(':')
+                .ok_or_else(|| NetError::CfgSyntax(kv.clone()))?;
+            insert(&mut config, key, value.to_owned())?;
+        }
+        Ok(config)
+    }
+
+    /// Opens a session with [`Self::zenoh_config`].
+    pub async fn open(&self) -> Result<zenoh::Session, NetError> {
+        let config = self.zenoh_config()?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| NetError::Open(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(listen: &[&str]) -> NetArgs {
+        NetArgs {
+            listen: listen.iter().map(|s| (*s).to_owned()).collect(),
+            ..NetArgs::default()
+        }
+    }
+
+    #[test]
+    fn multicast_scouting_is_off_unless_asked() {
+        let c = args(&[]).zenoh_config().unwrap();
+        let v = c.get_json("scouting/multicast/enabled").unwrap();
+        assert_eq!(v, "false");
+        let on = NetArgs {
+            multicast_scouting: true,
+            ..NetArgs::default()
+        };
+        let v = on
+            .zenoh_config()
+            .unwrap()
+            .get_json("scouting/multicast/enabled")
+            .unwrap();
+        assert_eq!(v, "true");
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        let missing = NetArgs {
+            config: Some(PathBuf::from("/nonexistent/zenoh.json5")),
+            ..NetArgs::default()
+        };
+        assert!(matches!(
+            missing.zenoh_config(),
+            Err(NetError::ConfigFile { .. })
+        ));
+        let cfg = NetArgs {
+            cfg: vec!["no-colon".into()],
+            ..NetArgs::default()
+        };
+        assert!(matches!(cfg.zenoh_config(), Err(NetError::CfgSyntax(_))));
+        let bad = NetArgs {
+            cfg: vec!["no/such/key:1".into()],
+            ..NetArgs::default()
+        };
+        assert!(matches!(
+            bad.zenoh_config(),
+            Err(NetError::ConfigValue { .. })
+        ));
+    }
+}

@@ -1,0 +1,257 @@
+//! Pieces both station binaries share outside the control thread: receive counters with the
+//! rejection categories, the `link` and summary objects, a one-line-per-burst logger, tracing
+//! set-up and the signal-driven stop.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use protocol::DecodeError;
+use serde::{Deserialize, Serialize};
+
+use crate::rt::StopFlag;
+use crate::stats::Percentiles;
+
+/// Why a received payload was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum RejectReason {
+    /// Another protocol version.
+    WrongVersion,
+    /// Truncated, trailing bytes, bad body, unknown kind, over capacity.
+    Malformed,
+    /// NaN or infinity in a float field.
+    NonFinite,
+    /// A matrix that is not SPD.
+    NotSpd,
+    /// A valid message of another kind than the topic carries.
+    WrongKind,
+    /// A setpoint outside the slave's reachable workspace.
+    OutOfWorkspace,
+    /// A joint vector of the wrong length for the robot.
+    WrongDimension,
+}
+
+impl RejectReason {
+    /// Every reason, in order.
+    pub const ALL: [RejectReason; 7] = [
+        Self::WrongVersion,
+        Self::Malformed,
+        Self::NonFinite,
+        Self::NotSpd,
+        Self::WrongKind,
+        Self::OutOfWorkspace,
+        Self::WrongDimension,
+    ];
+
+    /// Snake-case name.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::WrongVersion => "wrong_version",
+            Self::Malformed => "malformed",
+            Self::NonFinite => "non_finite",
+            Self::NotSpd => "not_spd",
+            Self::WrongKind => "wrong_kind",
+            Self::OutOfWorkspace => "out_of_workspace",
+            Self::WrongDimension => "wrong_dimension",
+        }
+    }
+
+    /// The category of a decode error.
+    #[must_use]
+    pub fn of(e: &DecodeError) -> Self {
+        match e {
+            DecodeError::UnsupportedVersion { .. } => Self::WrongVersion,
+            DecodeError::NonFinite { .. } => Self::NonFinite,
+            DecodeError::NotSpd { .. } => Self::NotSpd,
+            DecodeError::UnexpectedKind { .. } => Self::WrongKind,
+            _ => Self::Malformed,
+        }
+    }
+
+    const fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Receive-side counters of one topic (lock-free, shared with the subscriber callback).
+#[derive(Debug, Default)]
+pub struct RxCounters {
+    /// Valid messages.
+    pub rx: AtomicU64,
+    /// Gaps in the sender's sequence numbers (messages lost or reordered), summed.
+    pub seq_gaps: AtomicU64,
+    /// Last sequence number seen.
+    pub last_seq: AtomicU64,
+    rejected: [AtomicU64; 7],
+}
+
+impl RxCounters {
+    /// Counts a rejected payload.
+    pub fn reject(&self, why: RejectReason) {
+        self.rejected[why.index()].fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a valid message with sequence number `seq` (gaps are counted when `seq` jumps
+    /// forward by more than one; a restart of the sender, `seq` going back, is not a gap).
+    pub fn accept(&self, seq: u64) {
+        self.rx.fetch_add(1, Ordering::Relaxed);
+        let last = self.last_seq.swap(seq, Ordering::Relaxed);
+        if last != 0 && seq > last + 1 {
+            self.seq_gaps.fetch_add(seq - last - 1, Ordering::Relaxed);
+        }
+    }
+
+    /// Rejections by reason (only non-zero ones).
+    #[must_use]
+    pub fn rejected_by(&self) -> BTreeMap<String, u64> {
+        RejectReason::ALL
+            .iter()
+            .filter_map(|r| {
+                let n = self.rejected[r.index()].load(Ordering::Relaxed);
+                (n > 0).then(|| (r.as_str().to_owned(), n))
+            })
+            .collect()
+    }
+
+    /// Total rejections.
+    #[must_use]
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+            .iter()
+            .map(|a| a.load(Ordering::Relaxed))
+            .sum()
+    }
+}
+
+/// The `link` object of a station summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinkSummary {
+    /// Valid messages received on the main topic (setpoints / slave states).
+    pub rx: u64,
+    /// Messages sent on the main topic.
+    pub tx: u64,
+    /// Payloads rejected (all reasons).
+    pub rejected: u64,
+    /// Rejections by reason.
+    pub rejected_by: BTreeMap<String, u64>,
+    /// Sequence-number gaps.
+    pub seq_gaps: u64,
+    /// Master: setpoint -> acknowledging slave-state round trip. Slave: age of each applied
+    /// setpoint. Microseconds.
+    pub latency_us: Percentiles,
+}
+
+/// Logs the first occurrence of a repeated problem at once, then at most one line per
+/// `interval` saying how many more happened ("one line per burst").
+#[derive(Debug)]
+pub struct BurstLog {
+    interval: Duration,
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl BurstLog {
+    /// A logger emitting at most one line per `interval`.
+    #[must_use]
+    pub const fn new(interval: Duration) -> Self {
+        Self {
+            interval,
+            last: None,
+            suppressed: 0,
+        }
+    }
+
+    /// Call on every occurrence; returns `Some(n)` when a line should be logged now, `n`
+    /// being the occurrences folded into it (1 for the first).
+    pub fn hit(&mut self) -> Option<u64> {
+        let now = Instant::now();
+        self.suppressed += 1;
+        match self.last {
+            Some(t) if now.duration_since(t) < self.interval => None,
+            _ => {
+                self.last = Some(now);
+                let n = self.suppressed;
+                self.suppressed = 0;
+                Some(n)
+            }
+        }
+    }
+}
+
+/// Default log filter: the stations' own warnings only. Zenoh's internal logs (e.g. its
+/// shutdown chatter) stay off unless `RUST_LOG` asks for them; its failures reach us as errors.
+pub const DEFAULT_LOG_FILTER: &str =
+    "off,master_station=warn,slave_station=warn,station_runtime=warn,integration_tests=warn";
+
+/// Installs a `tracing` subscriber on stderr: [`DEFAULT_LOG_FILTER`] unless `RUST_LOG` is set.
+pub fn init_tracing() {
+    use std::io::IsTerminal as _;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+/// Raises `stop` on SIGINT or SIGTERM (spawns a task on the current tokio runtime).
+pub fn stop_on_signals(stop: StopFlag) -> std::io::Result<()> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut int = signal(SignalKind::interrupt())?;
+    let mut term = signal(SignalKind::terminate())?;
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = int.recv() => tracing::info!("SIGINT: stopping"),
+            _ = term.recv() => tracing::info!("SIGTERM: stopping"),
+        }
+        stop.stop();
+    });
+    Ok(())
+}
+
+/// Prints `text` on stdout; a closed pipe (`| head`) is not an error worth a panic.
+pub fn print_ignoring_broken_pipe(text: &str) {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    let _ = out.write_all(text.as_bytes());
+    let _ = out.flush();
+}
+
+/// Writes `value` as pretty JSON to `path`.
+pub fn write_json(path: &std::path::Path, value: &impl Serialize) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+    std::fs::write(path, text + "\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn burst_log_folds_repeats() {
+        let mut b = BurstLog::new(Duration::from_secs(3600));
+        assert_eq!(b.hit(), Some(1));
+        assert_eq!(b.hit(), None);
+        assert_eq!(b.hit(), None);
+    }
+
+    #[test]
+    fn rx_counters_count_gaps_and_reasons() {
+        let c = RxCounters::default();
+        c.accept(1);
+        c.accept(2);
+        c.accept(5);
+        c.accept(1); // sender restarted: not a gap
+        assert_eq!(c.seq_gaps.load(Ordering::Relaxed), 2);
+        c.reject(RejectReason::WrongVersion);
+        c.reject(RejectReason::Malformed);
+        c.reject(RejectReason::Malformed);
+        assert_eq!(c.rejected(), 3);
+        assert_eq!(c.rejected_by()["malformed"], 2);
+    }
+}

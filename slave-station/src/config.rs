@@ -1,0 +1,178 @@
+//! The slave station's TOML configuration (`--station-config FILE.toml`).
+//!
+//! Every field has a default (the paper's setting), unknown fields are rejected, units are in
+//! the names. `slave-station --print-default-config` prints this file with its defaults.
+
+use serde::{Deserialize, Serialize};
+use station_runtime::rt::RtSettings;
+use station_runtime::teleop::TeleopConfig;
+
+/// Slave station configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlaveConfig {
+    /// Rig name: the `<rig>` of every key expression.
+    pub rig: String,
+    /// Control-loop rate, Hz (1..=20000; tested up to 4000).
+    pub rate_hz: u32,
+    /// Publish the slave state every this many control cycles (>= 1).
+    pub state_decimation: u32,
+    /// Record the internal state every this many control cycles (>= 1).
+    pub record_decimation: u32,
+    /// Heartbeat rate, Hz.
+    pub heartbeat_hz: f64,
+    /// HOLD at most this long after the last valid setpoint, ms (the watchdog's budget; the
+    /// timeout is the budget minus two control periods, so detection lands inside it).
+    pub watchdog_budget_ms: f64,
+    /// Top speed of the commanded pose while ALIGNING, m/s.
+    pub align_speed_mps: f64,
+    /// Initial end-effector position of the simulated slave, m (the paper's start point).
+    pub initial_ee_m: [f64; 2],
+    /// RK4 substeps of the simulated plant per control cycle.
+    pub plant_substeps: u32,
+    /// Joint-limit penalty gain `k_p` of the published (penalised) ellipsoid.
+    pub me_penalty_kp: f64,
+    /// Joint PD gains: proportional, N m/rad.
+    pub pd_kp_nm_per_rad: [f64; 2],
+    /// Joint PD gains: derivative, N m s/rad.
+    pub pd_kd_nms_per_rad: [f64; 2],
+    /// State-machine tolerances.
+    pub teleop: TeleopConfig,
+    /// Real-time settings of the control thread.
+    pub rt: RtSettings,
+}
+
+impl Default for SlaveConfig {
+    fn default() -> Self {
+        let pd = control::JointPd::<2>::slave_default();
+        Self {
+            rig: protocol::keys::DEFAULT_RIG.to_owned(),
+            rate_hz: 1000,
+            state_decimation: 1,
+            record_decimation: 1,
+            heartbeat_hz: 10.0,
+            watchdog_budget_ms: 20.0,
+            align_speed_mps: 0.05,
+            initial_ee_m: [0.48, -0.35],
+            plant_substeps: 2,
+            me_penalty_kp: control::master::DEFAULT_PENALTY_KP,
+            pd_kp_nm_per_rad: [pd.kp[0], pd.kp[1]],
+            pd_kd_nms_per_rad: [pd.kd[0], pd.kd[1]],
+            teleop: TeleopConfig::default(),
+            rt: RtSettings::default(),
+        }
+    }
+}
+
+/// A configuration value out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config `{field}`: {why}")]
+pub struct ConfigError {
+    /// Field name.
+    pub field: &'static str,
+    /// What is wrong.
+    pub why: String,
+}
+
+fn positive(field: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            field,
+            why: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+impl SlaveConfig {
+    /// Checks every value; the watchdog budget must exceed two control periods.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        protocol::keys::Rig::new(&self.rig).map_err(|e| ConfigError {
+            field: "rig",
+            why: e.to_string(),
+        })?;
+        if self.rate_hz == 0 || self.rate_hz > station_runtime::RtLoop::MAX_RATE_HZ {
+            return Err(ConfigError {
+                field: "rate_hz",
+                why: format!("must be 1..=20000, got {}", self.rate_hz),
+            });
+        }
+        if self.state_decimation == 0 || self.record_decimation == 0 {
+            return Err(ConfigError {
+                field: "state_decimation/record_decimation",
+                why: "must be >= 1".into(),
+            });
+        }
+        positive("heartbeat_hz", self.heartbeat_hz)?;
+        positive("watchdog_budget_ms", self.watchdog_budget_ms)?;
+        positive("align_speed_mps", self.align_speed_mps)?;
+        positive("me_penalty_kp", self.me_penalty_kp)?;
+        for v in self.pd_kp_nm_per_rad.iter().chain(&self.pd_kd_nms_per_rad) {
+            positive("pd gains", *v)?;
+        }
+        if !self.initial_ee_m.iter().all(|v| v.is_finite()) {
+            return Err(ConfigError {
+                field: "initial_ee_m",
+                why: "must be finite".into(),
+            });
+        }
+        if self.plant_substeps == 0 || self.plant_substeps > 100 {
+            return Err(ConfigError {
+                field: "plant_substeps",
+                why: "must be 1..=100".into(),
+            });
+        }
+        let period_ms = 1e3 / f64::from(self.rate_hz);
+        if self.watchdog_budget_ms <= 2.0 * period_ms {
+            return Err(ConfigError {
+                field: "watchdog_budget_ms",
+                why: format!(
+                    "{} ms is not more than two control periods ({period_ms} ms each)",
+                    self.watchdog_budget_ms
+                ),
+            });
+        }
+        self.teleop.validate().map_err(|e| ConfigError {
+            field: "teleop",
+            why: e.to_string(),
+        })
+    }
+
+    /// Watchdog timeout, s: the budget minus two control periods.
+    #[must_use]
+    pub fn watchdog_timeout_s(&self) -> f64 {
+        self.watchdog_budget_ms * 1e-3 - 2.0 / f64::from(self.rate_hz)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_round_trips_through_toml_and_validates() {
+        let d = SlaveConfig::default();
+        d.validate().unwrap();
+        let text = toml::to_string_pretty(&d).unwrap();
+        let back: SlaveConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, d);
+    }
+
+    #[test]
+    fn typos_and_bad_values_are_rejected() {
+        assert!(toml::from_str::<SlaveConfig>("rate_hertz = 100").is_err());
+        assert!(toml::from_str::<SlaveConfig>("[teleop]\nalign_tol = 1.0").is_err());
+        let c: SlaveConfig = toml::from_str("rig = \"a/b\"").unwrap();
+        assert!(c.validate().is_err());
+        let c: SlaveConfig = toml::from_str("watchdog_budget_ms = 1.0").unwrap();
+        assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn shipped_example_config_loads() {
+        let text = include_str!("../slave.example.toml");
+        let c: SlaveConfig = toml::from_str(text).unwrap();
+        c.validate().unwrap();
+    }
+}
