@@ -15,11 +15,20 @@ fn bench(c: &mut Criterion) {
     let slave_me = slave.ellipsoid(&theta, kp).me;
     let reg = Registration::identity();
 
-    c.bench_function("tmi_nu_and_gradient_2x4", |b| {
+    // From joint angles: kinematics (4 sin/cos), penalty (4 exp), ellipsoid, nu, d nu/dq.
+    c.bench_function("tmi_nu_and_gradient_2x4_from_q", |b| {
         b.iter(|| {
             let e = master.ellipsoid(black_box(&q), kp);
             tmi(&master, &e, black_box(&slave_me), &reg, 1.0)
         })
+    });
+    // Given the penalised Jacobian the control step already has: nu and d nu/dq alone.
+    let e = master.ellipsoid(&q, kp);
+    c.bench_function("tmi_nu_and_gradient_2x4_given_jacobian", |b| {
+        b.iter(|| tmi(&master, black_box(&e), black_box(&slave_me), &reg, 1.0))
+    });
+    c.bench_function("kinematics_and_penalty_2x4", |b| {
+        b.iter(|| master.ellipsoid(black_box(&q), kp))
     });
 
     let ctl = MasterController::new(master, MasterGains::paper(), reg, NullSpaceMode::Tmi);

@@ -115,13 +115,22 @@ pub fn tmi<const N: usize>(
     reg: &Registration,
     c1: f64,
 ) -> Option<Tmi<N>> {
-    let b = reg.me_to_task(&master.me);
-    if !(b.determinant() > 0.0 && slave_me.determinant() > 0.0) {
+    // s^2 R M R^T, with R computed once for both directions.
+    let r = reg.rotation();
+    let s2 = reg.scale * reg.scale;
+    let b = r * master.me * r.transpose() * s2;
+    let (det_a, det_b) = (slave_me.determinant(), b.determinant());
+    if !(det_b > 0.0 && det_a > 0.0) {
         return None;
     }
-    let nu = c1 * spd::jbld(slave_me, &b);
-    let w_task = spd::jbld_grad_b(slave_me, &b);
-    let w_master = reg.weight_to_master(&w_task) * c1;
+    let sum = slave_me + b;
+    let det_sum = sum.determinant();
+    let nu = c1 * (0.25 * det_sum / (det_a * det_b).sqrt()).ln();
+    // d psi / dB = (A + B)^-1 - B^-1 / 2, both by the adjugate.
+    let inv_sum = Matrix2::new(sum[(1, 1)], -sum[(0, 1)], -sum[(1, 0)], sum[(0, 0)]) / det_sum;
+    let inv_b = Matrix2::new(b[(1, 1)], -b[(0, 1)], -b[(1, 0)], b[(0, 0)]) / det_b;
+    let w_task = inv_sum - inv_b * 0.5;
+    let w_master = r.transpose() * w_task * r * (s2 * c1);
     let gradient = robot.weighted_me_gradient(master, &w_master);
     Some(Tmi {
         nu,

@@ -78,7 +78,8 @@ pub fn inverse2(m: &Matrix2<f64>) -> Matrix2<f64> {
 /// assert!(jbld(&a, &Matrix2::identity()) > 0.0);
 /// ```
 pub fn jbld(a: &Matrix2<f64>, b: &Matrix2<f64>) -> f64 {
-    log_det(&((a + b) * 0.5)) - 0.5 * (log_det(a) + log_det(b))
+    // One logarithm instead of three: ln(det((A+B)/2) / sqrt(det A det B)).
+    (((a + b) * 0.5).determinant() / (a.determinant() * b.determinant()).sqrt()).ln()
 }
 
 /// Derivative of `jbld(A, B)` with respect to `B` (a symmetric matrix `W` such that

@@ -64,7 +64,7 @@ struct MetricsArgs {
     #[arg(long)]
     slave_at_master: bool,
     /// Joint-limit penalty gain k_p of eq. (19) [default: the controller's, 50].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     kp: Option<f64>,
     /// No joint-limit penalty.
     #[arg(long)]
@@ -100,7 +100,7 @@ struct TrajectoryArgs {
     #[arg(long, value_enum)]
     mode: Mode,
     /// Reference speed along the path, m/s.
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = 0.02, allow_hyphen_values = true)]
     speed: f64,
     /// Seed for the redundant master's start configuration, rad: Q1,Q2,Q3,Q4 (default: the
     /// paper's q0; damped least squares moves it onto the path's first point).
