@@ -236,6 +236,16 @@ pub fn fig6(
     let e = err(file);
     let root = SVGBackend::new(file, (760, 760)).into_drawing_area();
     root.fill(&WHITE).map_err(&e)?;
+    // A square window around every point, so nothing is clipped and metres look like metres.
+    let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for p in spaces.iter().flat_map(|(w, _)| w.points.iter()) {
+        x0 = x0.min(p[0]);
+        x1 = x1.max(p[0]);
+        y0 = y0.min(p[1]);
+        y1 = y1.max(p[1]);
+    }
+    let half = 0.5 * (x1 - x0).max(y1 - y0) + 0.05;
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "Fig. 6: workspaces and the W path (task frame)",
@@ -244,7 +254,7 @@ pub fn fig6(
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(48)
-        .build_cartesian_2d(-0.45..0.85, -0.85..0.45)
+        .build_cartesian_2d((cx - half)..(cx + half), (cy - half)..(cy + half))
         .map_err(&e)?;
     chart
         .configure_mesh()

@@ -297,13 +297,13 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
 /// Sample the three workspaces of Fig. 6.
 pub fn workspaces(reg: &Registration) -> Workspaces {
     Workspaces {
-        master: study::workspace("redundant master", &control::paper::master(), 22, reg, 6000),
+        master: study::workspace("redundant master", &control::paper::master(), 22, reg, 1200),
         rehab: study::workspace(
             "2-DoF master",
             &control::paper::rehab(),
             400,
             &Registration::identity(),
-            6000,
+            1200,
         )
         .mapped(reg),
         slave: study::workspace(
@@ -311,7 +311,7 @@ pub fn workspaces(reg: &Registration) -> Workspaces {
             &control::paper::slave(),
             400,
             &Registration::identity(),
-            6000,
+            1200,
         ),
     }
 }

@@ -42,7 +42,10 @@ fn paper_run_is_bit_identical_twice_and_has_every_key() {
         "fig8_effort_gap.svg",
     ] {
         let da = std::fs::read(a.join(f)).expect(f);
-        assert!(da == std::fs::read(b.join(f)).expect(f), "{f} differs between runs");
+        assert!(
+            da == std::fs::read(b.join(f)).expect(f),
+            "{f} differs between runs"
+        );
         assert!(da.len() > 1000, "{f} is nearly empty");
     }
     let r: serde_json::Value = serde_json::from_slice(&ja).expect("valid JSON");
@@ -69,15 +72,28 @@ fn paper_run_is_bit_identical_twice_and_has_every_key() {
             "tracking_error_max_m",
             "joint_limit_violations",
         ] {
-            assert!(sc[k].is_number(), "trajectory.scenarios.{s}.{k} = {}", sc[k]);
+            assert!(
+                sc[k].is_number(),
+                "trajectory.scenarios.{s}.{k} = {}",
+                sc[k]
+            );
         }
-        assert_eq!(sc["joint_limit_violations"].as_u64(), Some(0), "{s} crossed a limit");
+        assert_eq!(
+            sc["joint_limit_violations"].as_u64(),
+            Some(0),
+            "{s} crossed a limit"
+        );
     }
 }
 
 #[test]
 fn metrics_prints_one_json_object() {
-    let o = sim(&["metrics", "--master-q", "-0.63,0.25,0.28,0.09", "--slave-at-master"]);
+    let o = sim(&[
+        "metrics",
+        "--master-q",
+        "-0.63,0.25,0.28,0.09",
+        "--slave-at-master",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     for k in [
@@ -94,8 +110,18 @@ fn metrics_prints_one_json_object() {
         assert!(!v[k].is_null(), "{k} missing");
     }
     // The slave sits at the master's end-effector.
-    assert!((v["slave_ee_m"][0].as_f64().expect("x") - v["master_ee_m"][0].as_f64().expect("x")).abs() < 1e-9);
-    let o = sim(&["metrics", "--master-q", "-0.63,0.25,0.28,0.09", "--slave-theta", "0,0.4", "--no-penalty"]);
+    assert!(
+        (v["slave_ee_m"][0].as_f64().expect("x") - v["master_ee_m"][0].as_f64().expect("x")).abs()
+            < 1e-9
+    );
+    let o = sim(&[
+        "metrics",
+        "--master-q",
+        "-0.63,0.25,0.28,0.09",
+        "--slave-theta",
+        "0,0.4",
+        "--no-penalty",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     assert_eq!(v["penalty_master"][0].as_f64(), Some(1.0));
@@ -106,11 +132,23 @@ fn trajectory_runs_a_csv_path() {
     let d = tmpdir("traj");
     let f = d.join("line.csv");
     std::fs::write(&f, "x,y\n0.50,-0.10\n0.55,-0.05\n").expect("write");
-    let o = sim(&["trajectory", "--path", f.to_str().expect("utf-8"), "--mode", "tmi", "--speed", "0.05"]);
+    let o = sim(&[
+        "trajectory",
+        "--path",
+        f.to_str().expect("utf-8"),
+        "--mode",
+        "tmi",
+        "--speed",
+        "0.05",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     assert!(v["completion_time_s"].as_f64().is_some_and(|t| t > 1.0));
-    assert!(v["tracking_error_max_m"].as_f64().is_some_and(|e| e < 0.005));
+    assert!(
+        v["tracking_error_max_m"]
+            .as_f64()
+            .is_some_and(|e| e < 0.005)
+    );
 }
 
 #[test]
@@ -126,24 +164,117 @@ fn bad_input_gets_a_clear_error_and_no_panic() {
     std::fs::write(&far, "0.50,-0.10\n1.50,-0.05\n").expect("write");
     let g = good.to_str().expect("utf-8");
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["trajectory", "--path", g, "--mode", "fast"], "invalid value 'fast'"),
-        (vec!["trajectory", "--path", malformed.to_str().expect("utf-8"), "--mode", "tmi"], "expected `x,y`"),
-        (vec!["trajectory", "--path", nan.to_str().expect("utf-8"), "--mode", "tmi"], "not finite"),
-        (vec!["trajectory", "--path", far.to_str().expect("utf-8"), "--mode", "rehab"], "not reachable"),
-        (vec!["trajectory", "--path", "/nonexistent/p.csv", "--mode", "tmi"], "cannot read path file"),
-        (vec!["trajectory", "--path", g, "--mode", "tmi", "--q0", "3,0,0,0"], "outside its limits"),
-        (vec!["trajectory", "--path", g, "--mode", "tmi", "--speed", "NaN"], "--speed"),
-        (vec!["metrics", "--master-q", "-0.63,0.25,NaN,0.09", "--slave-at-master"], "not a finite number"),
-        (vec!["metrics", "--master-q", "-0.63,0.25,0.28", "--slave-at-master"], "takes 4"),
-        (vec!["metrics", "--master-q", "2.5,0.25,0.28,0.09", "--slave-at-master"], "outside the master's limits"),
-        (vec!["metrics", "--master-q", "-0.63,0.25,0.28,0.09", "--slave-at-master", "--kp", "-1"], "--kp"),
-        (vec!["metrics", "--master-q", "-0.63,0.25,0.28,0.09"], "required"),
+        (
+            vec!["trajectory", "--path", g, "--mode", "fast"],
+            "invalid value 'fast'",
+        ),
+        (
+            vec![
+                "trajectory",
+                "--path",
+                malformed.to_str().expect("utf-8"),
+                "--mode",
+                "tmi",
+            ],
+            "expected `x,y`",
+        ),
+        (
+            vec![
+                "trajectory",
+                "--path",
+                nan.to_str().expect("utf-8"),
+                "--mode",
+                "tmi",
+            ],
+            "not finite",
+        ),
+        (
+            vec![
+                "trajectory",
+                "--path",
+                far.to_str().expect("utf-8"),
+                "--mode",
+                "rehab",
+            ],
+            "not reachable",
+        ),
+        (
+            vec![
+                "trajectory",
+                "--path",
+                "/nonexistent/p.csv",
+                "--mode",
+                "tmi",
+            ],
+            "cannot read path file",
+        ),
+        (
+            vec![
+                "trajectory",
+                "--path",
+                g,
+                "--mode",
+                "tmi",
+                "--q0",
+                "3,0,0,0",
+            ],
+            "outside its limits",
+        ),
+        (
+            vec!["trajectory", "--path", g, "--mode", "tmi", "--speed", "NaN"],
+            "--speed",
+        ),
+        (
+            vec![
+                "metrics",
+                "--master-q",
+                "-0.63,0.25,NaN,0.09",
+                "--slave-at-master",
+            ],
+            "not a finite number",
+        ),
+        (
+            vec![
+                "metrics",
+                "--master-q",
+                "-0.63,0.25,0.28",
+                "--slave-at-master",
+            ],
+            "takes 4",
+        ),
+        (
+            vec![
+                "metrics",
+                "--master-q",
+                "2.5,0.25,0.28,0.09",
+                "--slave-at-master",
+            ],
+            "outside the master's limits",
+        ),
+        (
+            vec![
+                "metrics",
+                "--master-q",
+                "-0.63,0.25,0.28,0.09",
+                "--slave-at-master",
+                "--kp",
+                "-1",
+            ],
+            "--kp",
+        ),
+        (
+            vec!["metrics", "--master-q", "-0.63,0.25,0.28,0.09"],
+            "required",
+        ),
     ];
     for (args, needle) in cases {
         let o = sim(&args);
         let err = stderr(&o);
         assert!(!o.status.success(), "{args:?} succeeded");
         assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
-        assert!(err.contains(needle), "{args:?}: expected {needle:?} in {err:?}");
+        assert!(
+            err.contains(needle),
+            "{args:?}: expected {needle:?} in {err:?}"
+        );
     }
 }
