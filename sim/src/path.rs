@@ -145,6 +145,12 @@ impl Path {
     /// Point and unit tangent at arc length `s` (clamped to the path).
     pub fn at(&self, s: f64) -> (Vector2<f64>, Vector2<f64>) {
         let s = s.clamp(0.0, self.length());
+        let last = self.points.len() - 1;
+        if s >= self.length() {
+            let tangent =
+                (self.points[last] - self.points[last - 1]) / (self.s[last] - self.s[last - 1]);
+            return (self.points[last], tangent);
+        }
         // Segment index: last waypoint whose arc length is <= s.
         let i = match self.s.binary_search_by(|v| v.total_cmp(&s)) {
             Ok(i) => i.min(self.points.len() - 2),
