@@ -65,8 +65,8 @@ pub struct HoldStats {
     pub detect_ms_max: f64,
     /// Largest end-effector distance from the HOLD entry position while holding, m.
     pub drift_m_max: f64,
-    /// Largest per-cycle step of the commanded position from leaving HOLD until 0.2 s into
-    /// ENABLED (a jump shows up here), m.
+    /// Largest per-cycle step of the commanded position from entering ALIGNING (after HOLD,
+    /// after a re-engage, or at start) until 0.2 s into ENABLED; a jump shows up here, m.
     pub resume_jump_m_max: f64,
 }
 
@@ -163,6 +163,13 @@ impl SlaveCore {
         })
     }
 
+    /// Measured end-effector position now, m.
+    #[must_use]
+    pub fn ee(&self) -> [f64; 2] {
+        let x = self.robot.forward(&self.plant.state.q);
+        [x.x, x.y]
+    }
+
     /// The state machine (for the transition log at the end).
     #[must_use]
     pub fn machine(&self) -> &TeleopMachine {
@@ -212,7 +219,22 @@ impl SlaveCore {
         let ee = self.robot.forward(&q);
         let sp = input.setpoint;
         let target = sp.map(|s| v2(s.position_m));
-        let alignment_error_m = target.map_or(0.0, |x| (x - ee).norm());
+        // Aligned means the slave is within tolerance of the setpoint AND the rate-limited
+        // command has caught up with it, so the switch to ENABLED (command = setpoint) is no
+        // step.
+        // (The command catches a master moving slower than `align_speed_mps`.)
+        let max_step = self.align_speed_mps * self.dt_s;
+        let alignment_error_m = target.map_or(0.0, |x| {
+            let lag = (x - self.x_cmd).norm();
+            if lag <= max_step {
+                (x - ee).norm()
+            } else {
+                (x - ee)
+                    .norm()
+                    .max(lag)
+                    .max(2.0 * self.machine.config().align_tolerance_m)
+            }
+        });
         let tracking_error_m = (self.x_cmd - ee).norm();
         let engaged = sp.is_some_and(|s| s.engaged);
         let machine_input = TeleopInput {
@@ -245,7 +267,6 @@ impl SlaveCore {
             }
             (TeleopState::Aligning, Some(x)) => {
                 let d = x - self.x_cmd;
-                let max_step = self.align_speed_mps * self.dt_s;
                 let n = d.norm();
                 let step = if n > max_step { d * (max_step / n) } else { d };
                 self.x_cmd += step;
@@ -343,7 +364,7 @@ impl SlaveCore {
             let detect_ms = self.stale_detect_s.take().unwrap_or(0.0) * 1e3;
             self.hold.detect_ms_max = self.hold.detect_ms_max.max(detect_ms);
         }
-        if tr.from == TeleopState::Hold && tr.to == TeleopState::Aligning {
+        if tr.to == TeleopState::Aligning {
             // Measured until 0.2 s after ENABLED; the end is set once ENABLED is reached.
             self.resume_until_s = Some(f64::INFINITY);
         }

@@ -426,6 +426,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         "tracking_error_m": tracking,
         "hold": core.hold,
         "ik_failures": core.ik_failures,
+        "initial_ee_m": config.initial_ee_m,
+        "final_ee_m": core.ee(),
         "outbox": {
             "dropped": outbox_counters.dropped.load(Ordering::Relaxed),
             "encode_errors": outbox_counters.encode_errors.load(Ordering::Relaxed),

@@ -1,1 +1,233 @@
-//! Integration tests that drive the real binaries; see `tests/`.
+//! Harness for tests and benches that run the real station binaries: locating (and if needed
+//! building) them, free loopback ports, child processes that are always cleaned up, signals,
+//! and summary files.
+//!
+//! The binaries are found next to the running test executable (`target/<profile>/`). Cargo
+//! builds them before the tests under `cargo test --workspace` (the way CI runs). When they
+//! are missing (e.g. `cargo test -p integration-tests` on a clean tree) [`bin`] runs `cargo
+//! build -p master-station -p slave-station` once in the same profile. It does not do so when
+//! they exist, because a build with another package selection can unify features differently
+//! and rebuild the whole dependency tree; so after editing a station, run the tests with
+//! `--workspace` (or build the stations first). Set `STATION_BIN_DIR` to use binaries from
+//! elsewhere.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+
+/// The station tests start several real-time processes: running them one at a time keeps their
+/// timing meaningful on a 2-core machine. Hold this guard for the whole test.
+pub fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn bin_dir() -> Result<PathBuf> {
+    if let Some(dir) = std::env::var_os("STATION_BIN_DIR") {
+        return Ok(PathBuf::from(dir));
+    }
+    let exe = std::env::current_exe().context("locating the test executable")?;
+    // target/<profile>/deps/<test>  or  target/<profile>/<bench>
+    let mut dir = exe
+        .parent()
+        .context("test executable has no directory")?
+        .to_path_buf();
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        dir.pop();
+    }
+    Ok(dir)
+}
+
+fn ensure_built(dir: &Path) -> Result<()> {
+    let present = ["master-station", "slave-station"]
+        .iter()
+        .all(|b| dir.join(b).exists());
+    if present || std::env::var_os("STATION_BIN_DIR").is_some() {
+        return Ok(());
+    }
+    let profile = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("debug")
+        .to_owned();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-q", "-p", "master-station", "-p", "slave-station"]);
+    match profile.as_str() {
+        "debug" => {}
+        "release" => {
+            cmd.arg("--release");
+        }
+        other => {
+            cmd.args(["--profile", other]);
+        }
+    }
+    if let Some(target) = dir.parent() {
+        cmd.env("CARGO_TARGET_DIR", target);
+    }
+    cmd.current_dir(env!("CARGO_MANIFEST_DIR"));
+    let status = cmd
+        .status()
+        .context("running cargo build for the station binaries")?;
+    if !status.success() {
+        bail!("cargo build of the station binaries failed ({status})");
+    }
+    Ok(())
+}
+
+/// Path of a station binary (`master-station` or `slave-station`), built if needed.
+pub fn bin(name: &str) -> Result<PathBuf> {
+    static BUILT: OnceLock<std::result::Result<PathBuf, String>> = OnceLock::new();
+    let dir = BUILT
+        .get_or_init(|| {
+            let dir = bin_dir().map_err(|e| format!("{e:#}"))?;
+            ensure_built(&dir).map_err(|e| format!("{e:#}"))?;
+            Ok(dir)
+        })
+        .clone()
+        .map_err(anyhow::Error::msg)?;
+    let path = dir.join(name);
+    if !path.exists() {
+        bail!("{} does not exist", path.display());
+    }
+    Ok(path)
+}
+
+/// A free TCP port on 127.0.0.1 (bound and released; a race is possible but unlikely).
+pub fn free_port() -> Result<u16> {
+    let l = TcpListener::bind("127.0.0.1:0").context("binding a probe socket")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// A station process; killed on drop if still running.
+pub struct Station {
+    /// The child.
+    pub child: Child,
+    /// Name for messages.
+    pub name: String,
+    /// Where its stdout goes.
+    pub stdout_path: PathBuf,
+    /// Where its stderr goes.
+    pub stderr_path: PathBuf,
+}
+
+impl Station {
+    /// Starts `binary` with `args`, stdout/stderr into files in `dir`.
+    pub fn start(binary: &str, name: &str, args: &[String], dir: &Path) -> Result<Self> {
+        let stdout_path = dir.join(format!("{name}.stdout"));
+        let stderr_path = dir.join(format!("{name}.stderr"));
+        let child = Command::new(bin(binary)?)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&stdout_path)?)
+            .stderr(std::fs::File::create(&stderr_path)?)
+            .spawn()
+            .with_context(|| format!("starting {binary}"))?;
+        Ok(Self {
+            child,
+            name: name.to_owned(),
+            stdout_path,
+            stderr_path,
+        })
+    }
+
+    /// Sends a signal by name (`STOP`, `CONT`, `TERM`, `KILL`, `INT`) with `kill(1)`.
+    pub fn signal(&self, sig: &str) -> Result<()> {
+        let status = Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .context("running kill")?;
+        if !status.success() {
+            bail!("kill -{sig} {} failed", self.child.id());
+        }
+        Ok(())
+    }
+
+    /// Waits for the process to exit (at most `timeout`) and returns whether it succeeded.
+    pub fn wait(&mut self, timeout: Duration) -> Result<bool> {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                return Ok(status.success());
+            }
+            if start.elapsed() > timeout {
+                let _ = self.child.kill();
+                bail!(
+                    "{} did not exit within {timeout:?}\n{}",
+                    self.name,
+                    self.logs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Its stdout and stderr so far, for failure messages.
+    #[must_use]
+    pub fn logs(&self) -> String {
+        let out = std::fs::read_to_string(&self.stdout_path).unwrap_or_default();
+        let err = std::fs::read_to_string(&self.stderr_path).unwrap_or_default();
+        format!(
+            "--- {} stdout\n{out}--- {} stderr\n{err}",
+            self.name, self.name
+        )
+    }
+}
+
+impl Drop for Station {
+    fn drop(&mut self) {
+        let _ = self.signal("CONT");
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Reads a JSON summary file.
+pub fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// The `(from, to, reason)` triples of a summary's `state_transitions`.
+#[must_use]
+pub fn transitions(summary: &serde_json::Value) -> Vec<(String, String, String, f64)> {
+    summary["state_transitions"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|t| {
+                    (
+                        t["from"].as_str().unwrap_or_default().to_owned(),
+                        t["to"].as_str().unwrap_or_default().to_owned(),
+                        t["reason"].as_str().unwrap_or_default().to_owned(),
+                        t["t_s"].as_f64().unwrap_or(f64::NAN),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A slave station config that starts 7 mm from the W path's first point, so alignment takes
+/// a fraction of a second instead of the ~10 s from the paper's start point.
+pub const SLAVE_NEAR_START_TOML: &str = "initial_ee_m = [0.415, 0.115]\n";
+
+/// Writes `text` to `dir/name` and returns the path.
+pub fn write_file(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
+    let p = dir.join(name);
+    std::fs::write(&p, text)?;
+    Ok(p)
+}
+
+/// Turns `&str`s into the owned argument list [`Station::start`] takes.
+#[must_use]
+pub fn args(a: &[&str]) -> Vec<String> {
+    a.iter().map(|s| (*s).to_owned()).collect()
+}
