@@ -128,13 +128,19 @@ impl Path {
     }
 
     /// Read a CSV file of waypoints.
-    pub fn from_csv_file(path: &FsPath) -> Result<Self, PathError> {
+    pub fn from_csv_file(path: impl AsRef<FsPath>) -> Result<Self, PathError> {
+        let path = path.as_ref();
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| PathError::Io {
             path: name.clone(),
             source,
         })?;
         Self::from_csv_str(&text, &name)
+    }
+
+    /// First waypoint, m.
+    pub fn start(&self) -> Vector2<f64> {
+        self.points[0]
     }
 
     /// Total length, m.
