@@ -29,6 +29,9 @@ pub struct Frame {
     pub len: u16,
     /// Sequence number of the message (0 if it has none).
     pub seq: u64,
+    /// When the control thread queued it (`rt::monotonic_ns`), so `on_sent` can measure the
+    /// hand-over to the publisher thread.
+    pub queued_ns: u64,
     /// Encoded bytes (`bytes[..len]`).
     pub bytes: [u8; MAX_MESSAGE_LEN],
 }
@@ -70,6 +73,7 @@ impl OutboxSender {
             topic,
             len: 0,
             seq: message.seq().unwrap_or(0),
+            queued_ns: crate::rt::monotonic_ns(),
             bytes: [0; MAX_MESSAGE_LEN],
         };
         match encode(message, &mut frame.bytes) {
