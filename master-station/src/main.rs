@@ -93,6 +93,10 @@ struct Cli {
     /// Write the JSON summary here on exit.
     #[arg(long, value_name = "FILE.json")]
     summary: Option<PathBuf>,
+    /// Write per-setpoint round-trip samples here on exit (CSV: setpoint seq, round trip ns),
+    /// for `teleop-bench`.
+    #[arg(long, value_name = "FILE.csv")]
+    latency_samples: Option<PathBuf>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -299,9 +303,20 @@ async fn run<const N: usize>(
     let st_counters = Arc::new(RxCounters::default());
     let send_times = Arc::new(SendTimes::new());
     let rtt = Arc::new(Mutex::new(LatencyHistogram::new()));
+    // Per-sample round trips for `--latency-samples`: preallocated, never grows.
+    let sample_capacity = if cli.latency_samples.is_some() {
+        let secs = cli.duration.unwrap_or(600.0).clamp(0.0, 3600.0) + 2.0;
+        ((secs * f64::from(config.rate_hz)) as usize).min(1 << 22)
+    } else {
+        0
+    };
+    let rtt_samples = Arc::new(Mutex::new(Vec::<(u64, u64)>::with_capacity(
+        sample_capacity,
+    )));
     let sub_counters = Arc::clone(&st_counters);
     let sub_times = Arc::clone(&send_times);
     let sub_rtt = Arc::clone(&rtt);
+    let sub_samples = Arc::clone(&rtt_samples);
     let sub_rec = rec_handle
         .clone()
         .zip(channels.map(|c| (c.slave_state_rx, c.rejected)));
@@ -322,6 +337,11 @@ async fn run<const N: usize>(
                         if let Some(t) = sub_times.get(ack) {
                             if let Ok(mut h) = sub_rtt.lock() {
                                 h.record_ns(now_unix.saturating_sub(t));
+                            }
+                            if let Ok(mut v) = sub_samples.lock() {
+                                if v.len() < v.capacity() {
+                                    v.push((ack, now_unix.saturating_sub(t)));
+                                }
                             }
                         }
                     }
@@ -460,6 +480,9 @@ async fn run<const N: usize>(
         .map_err(anyhow_z)
         .context("declaring the heartbeat publisher")?;
     let pub_times = Arc::clone(&send_times);
+    // Control thread queued a setpoint -> its put returned (publisher thread).
+    let handover = Arc::new(Mutex::new(LatencyHistogram::new()));
+    let pub_handover = Arc::clone(&handover);
     let sp_rec = rec_handle.clone().zip(channels.map(|c| c.setpoint_tx));
     let (mut outbox, outbox_thread) = spawn_outbox(
         "master-pub",
@@ -469,6 +492,9 @@ async fn run<const N: usize>(
         move |frame, t| {
             if frame.topic == 0 {
                 pub_times.store(frame.seq, t);
+                if let Ok(mut h) = pub_handover.lock() {
+                    h.record_ns(monotonic_ns().saturating_sub(frame.queued_ns));
+                }
                 if let Some((h, ch)) = &sp_rec {
                     if let Ok(protocol::Message::Setpoint(sp)) = protocol::decode(frame.payload()) {
                         let _ = h.submit_json(*ch, t, &sp);
@@ -627,6 +653,19 @@ async fn run<const N: usize>(
     let _ = session.close().await;
 
     let rtt = rtt.lock().map(|h| h.percentiles()).unwrap_or_default();
+    let handover_us = handover.lock().map(|h| h.percentiles()).unwrap_or_default();
+    if let Some(path) = &cli.latency_samples {
+        let samples = rtt_samples
+            .lock()
+            .map(|mut v| std::mem::take(&mut *v))
+            .unwrap_or_default();
+        let mut text = String::with_capacity(samples.len() * 20 + 32);
+        text.push_str("setpoint_seq,rtt_ns\n");
+        for (seq, ns) in &samples {
+            let _ = writeln!(text, "{seq},{ns}");
+        }
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
     let link = LinkSummary {
         rx: st_counters.rx.load(Ordering::Relaxed),
         tx: outbox_counters.sent.load(Ordering::Relaxed),
@@ -646,6 +685,7 @@ async fn run<const N: usize>(
         "state_transitions": transitions,
         "loop": loop_stats,
         "link": link,
+        "setpoint_publish_handover_us": handover_us,
         "slave_liveliness_lost": slave_lost_events.load(Ordering::Relaxed),
         "null_space": {
             "me_stale_ticks": st.me_stale_ticks,

@@ -36,6 +36,7 @@ use station_runtime::station::{
     BurstLog, LinkSummary, RejectReason, RxCounters, init_tracing, print_ignoring_broken_pipe,
     stop_on_signals, write_json,
 };
+use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
@@ -68,6 +69,10 @@ struct Cli {
     /// Write the JSON summary here on exit.
     #[arg(long, value_name = "FILE.json")]
     summary: Option<PathBuf>,
+    /// Write per-setpoint latency samples here on exit (CSV: setpoint seq, tick wait,
+    /// processing, publish hand-over, ns), for `teleop-bench`.
+    #[arg(long, value_name = "FILE.csv")]
+    latency_samples: Option<PathBuf>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -271,8 +276,32 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))
         .context("declaring the heartbeat publisher")?;
-    let (mut outbox, outbox_thread) =
-        spawn_outbox("slave-pub", vec![state_pub], 1024, stop.clone(), |_, _| {})?;
+    // Hand-over time control thread -> put returned, per state (preallocated, never grows).
+    let sample_capacity = if cli.latency_samples.is_some() {
+        sample_capacity(cli.duration, config.rate_hz)
+    } else {
+        0
+    };
+    let handover = Arc::new(Mutex::new((
+        LatencyHistogram::new(),
+        Vec::<(u64, u64)>::with_capacity(sample_capacity),
+    )));
+    let pub_handover = Arc::clone(&handover);
+    let (mut outbox, outbox_thread) = spawn_outbox(
+        "slave-pub",
+        vec![state_pub],
+        1024,
+        stop.clone(),
+        move |frame, _| {
+            let ns = monotonic_ns().saturating_sub(frame.queued_ns);
+            if let Ok(mut h) = pub_handover.lock() {
+                h.0.record_ns(ns);
+                if h.1.len() < h.1.capacity() {
+                    h.1.push((frame.seq, ns));
+                }
+            }
+        },
+    )?;
     let outbox_counters = Arc::clone(outbox.counters());
 
     // Heartbeat task.
@@ -318,6 +347,10 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let rt_state = Arc::clone(&state_now);
     let rt_gone = Arc::clone(&master_gone);
     let recording = feeder.is_some();
+    // Setpoint read at the tick -> state handed to the outbox; allocated here, not on the
+    // control thread.
+    let mut processing = LatencyHistogram::new();
+    let mut samples: Vec<SlaveSample> = Vec::with_capacity(sample_capacity);
     let rt_thread = thread::Builder::new()
         .name("slave-rt".into())
         .spawn(move || -> Result<_> {
@@ -346,6 +379,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                     }
                 }
                 let s = sp_reader.read();
+                // (setpoint seq, when it was read, how long it waited for this tick)
+                let mut applied: Option<(u64, u64, u64)> = None;
                 if s.is_published() {
                     input.setpoint = Some(s.value);
                     input.setpoint_is_new = s.is_new;
@@ -354,14 +389,28 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                         core.last_applied_seq = s.value.seq;
                         let now_unix = unix_time_ns();
                         core.age.record_ns(now_unix.saturating_sub(s.value.sent_ns));
-                        core.tick_wait
-                            .record_ns(monotonic_ns().saturating_sub(s.stamp_ns));
+                        let read_ns = monotonic_ns();
+                        let wait_ns = read_ns.saturating_sub(s.stamp_ns);
+                        core.tick_wait.record_ns(wait_ns);
+                        applied = Some((s.value.seq, read_ns, wait_ns));
                     }
                 }
                 let out = core.step(tick.t_s, &input);
                 rt_state.store(state_index(out.state), Ordering::Relaxed);
                 if tick.cycle % decimation == 0 {
                     let msg = core.state_message(&out, unix_time_ns());
+                    if let Some((seq, read_ns, wait_ns)) = applied {
+                        let processing_ns = monotonic_ns().saturating_sub(read_ns);
+                        processing.record_ns(processing_ns);
+                        if samples.len() < samples.capacity() {
+                            samples.push(SlaveSample {
+                                setpoint_seq: seq,
+                                tick_wait_ns: wait_ns,
+                                processing_ns,
+                                state_seq: msg.seq,
+                            });
+                        }
+                    }
                     outbox.send(0, &Message::SlaveState(msg));
                     if recording {
                         rec_tx.push(RecEvent::Tx(msg));
@@ -382,14 +431,14 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 }
                 std::ops::ControlFlow::Continue(())
             });
-            Ok((stats, core))
+            Ok((stats, core, processing, samples))
         })
         .context("spawning the control thread")?;
 
     let joined = tokio::task::spawn_blocking(move || rt_thread.join())
         .await
         .context("waiting for the control thread")?;
-    let (loop_stats, core) = match joined {
+    let (loop_stats, core, processing, samples) = match joined {
         Ok(r) => r?,
         Err(_) => bail!("the control thread panicked"),
     };
@@ -413,6 +462,14 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         seq_gaps: sp_counters.seq_gaps.load(Ordering::Relaxed),
         latency_us: core.age.percentiles(),
     };
+    let (handover_us, handover_samples) = match handover.lock() {
+        Ok(mut h) => (h.0.percentiles(), std::mem::take(&mut h.1)),
+        Err(_) => Default::default(),
+    };
+    if let Some(path) = &cli.latency_samples {
+        write_latency_samples(path, &samples, &handover_samples)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let transitions = core.machine().log().to_vec();
     let tracking = core.tracking.summary();
     let summary = json!({
@@ -423,6 +480,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         "loop": loop_stats,
         "link": link,
         "setpoint_tick_wait_us": core.tick_wait.percentiles(),
+        "setpoint_processing_us": processing.percentiles(),
+        "state_publish_handover_us": handover_us,
         "tracking_error_m": tracking,
         "hold": core.hold,
         "ik_failures": core.ik_failures,
@@ -489,6 +548,44 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     }
     print_ignoring_broken_pipe(&text);
     Ok(())
+}
+
+/// One applied setpoint, for `--latency-samples`.
+#[derive(Clone, Copy)]
+struct SlaveSample {
+    setpoint_seq: u64,
+    tick_wait_ns: u64,
+    processing_ns: u64,
+    state_seq: u64,
+}
+
+/// Room for every sample of a run of `duration` s (10 min when unbounded), capped at 4 M.
+fn sample_capacity(duration: Option<f64>, rate_hz: u32) -> usize {
+    let secs = duration.unwrap_or(600.0).clamp(0.0, 3600.0) + 2.0;
+    ((secs * f64::from(rate_hz)) as usize).min(1 << 22)
+}
+
+/// CSV `setpoint_seq,tick_wait_ns,processing_ns,handover_ns` (hand-over empty when unknown).
+fn write_latency_samples(
+    path: &std::path::Path,
+    samples: &[SlaveSample],
+    handover: &[(u64, u64)],
+) -> std::io::Result<()> {
+    let by_state: std::collections::HashMap<u64, u64> = handover.iter().copied().collect();
+    let mut text = String::with_capacity(samples.len() * 32 + 64);
+    text.push_str("setpoint_seq,tick_wait_ns,processing_ns,handover_ns\n");
+    for s in samples {
+        let _ = write!(
+            text,
+            "{},{},{},",
+            s.setpoint_seq, s.tick_wait_ns, s.processing_ns
+        );
+        if let Some(h) = by_state.get(&s.state_seq) {
+            let _ = write!(text, "{h}");
+        }
+        text.push('\n');
+    }
+    std::fs::write(path, text)
 }
 
 fn setpoint_json(sp: &Setpoint, arrival_mono_ns: u64) -> serde_json::Value {
