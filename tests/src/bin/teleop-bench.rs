@@ -1,0 +1,918 @@
+//! `teleop-bench`: the stations' setpoint -> slave-state round trip against a bare Zenoh
+//! ping-pong with the same QoS, payload sizes, rate and endpoints, in one run on one machine.
+//!
+//! ```sh
+//! cargo build --release --workspace --bins
+//! cargo run --release -p integration-tests --bin teleop-bench -- --duration 10 --runs 3 \
+//!     --out target/bench/teleop-bench.json
+//! ```
+//!
+//! Each run has three phases, one after the other (never concurrently: the machine has two
+//! cores):
+//!
+//! 1. **bare A**: `teleop-bench pong` (a child process, listens on `tcp/127.0.0.1:<free>`)
+//!    and `teleop-bench ping` (a child process, connects). Ping puts an encoded
+//!    `protocol::Setpoint` at 1 kHz from a `station_runtime::rt::RtLoop` thread; pong decodes
+//!    it in its subscriber callback and at once puts an encoded `protocol::SlaveState` whose
+//!    `last_applied_setpoint_seq` is that setpoint's `seq`. Both publishers use the stations'
+//!    QoS: `CongestionControl::Drop`, `Priority::RealTime`, `express(true)`, default
+//!    reliability (reliable). Round trip = put of the setpoint returned -> callback receiving
+//!    the acknowledging state (the same two instants the master stamps).
+//! 2. **stations**: the real `slave-station` (listens) and `master-station` (connects) with
+//!    `--record`, `--summary` and `--latency-samples`, at the same rate; the slave starts next
+//!    to the W path's first point so alignment is short. Samples before the master entered
+//!    ENABLED are dropped.
+//! 3. **bare B**: the ping-pong again, so a change of machine load during the run shows as a
+//!    difference between A and B. The bare figures pool A and B.
+//!
+//! The station round trip minus the slave's tick wait is computed **sample by sample**: the
+//! master's per-setpoint round trip joined by setpoint `seq` with the slave's tick wait of the
+//! same setpoint. The binaries are found next to this executable (`target/<profile>/`).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use integration_tests::{SLAVE_NEAR_START_TOML, Station, free_port, read_json, write_file};
+use protocol::{
+    JointVec, MAX_MESSAGE_LEN, Message, Setpoint, SlaveState, Spd2, TeleopState, decode_as, encode,
+};
+use serde::Serialize;
+use station_runtime::net::NetArgs;
+use station_runtime::recorder::unix_time_ns;
+use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
+use station_runtime::station::{init_tracing, stop_on_signals, write_json};
+use station_runtime::stats::{LatencyHistogram, Percentiles};
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+
+/// Station round trip vs bare Zenoh ping-pong, side by side.
+#[derive(Debug, Parser)]
+#[command(about, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the benchmark (the default).
+    Run(RunArgs),
+    /// Internal: the bare ping side (connects, sends setpoints, measures round trips).
+    #[command(hide = true)]
+    Ping(PingArgs),
+    /// Internal: the bare pong side (listens, answers from its subscriber callback).
+    #[command(hide = true)]
+    Pong(PongArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+struct RunArgs {
+    /// Seconds measured per phase (bare ping-pong; stations in ENABLED).
+    #[arg(long, default_value_t = 10.0)]
+    duration: f64,
+    /// Number of runs (each: bare A, stations, bare B); medians and spread across runs.
+    #[arg(long, default_value_t = 1)]
+    runs: u32,
+    /// Control / ping rate, Hz.
+    #[arg(long, default_value_t = 1000)]
+    rate_hz: u32,
+    /// Seconds of bare ping-pong samples dropped at the start (session set-up).
+    #[arg(long, default_value_t = 1.0)]
+    warmup: f64,
+    /// Write the results as JSON here (and Markdown next to it, `.md`).
+    #[arg(long, value_name = "FILE.json")]
+    out: Option<PathBuf>,
+    /// Keep every run's files (summaries, samples, recordings, logs) under this directory.
+    #[arg(long, value_name = "DIR")]
+    keep: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct PingArgs {
+    #[arg(long)]
+    connect: String,
+    #[arg(long)]
+    key: String,
+    #[arg(long)]
+    duration: f64,
+    #[arg(long)]
+    rate_hz: u32,
+    /// CSV of `setpoint_seq,rtt_ns`.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct PongArgs {
+    #[arg(long)]
+    listen: String,
+    #[arg(long)]
+    key: String,
+    /// Longest lifetime, s (the parent stops it with SIGTERM before).
+    #[arg(long)]
+    duration: f64,
+}
+
+fn main() -> Result<()> {
+    init_tracing();
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Ping(a)) => tokio_rt()?.block_on(ping(a)),
+        Some(Command::Pong(a)) => tokio_rt()?.block_on(pong(a)),
+        Some(Command::Run(a)) => run(&a),
+        None => run(&cli.run),
+    }
+}
+
+/// The stations' runtime shape: tokio with two workers, zenoh on top.
+fn tokio_rt() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")
+}
+
+// ---------------------------------------------------------------- bare ping-pong
+
+/// A setpoint as the master sends it while ENABLED (same encoded size).
+fn sample_setpoint(seq: u64) -> Setpoint {
+    Setpoint {
+        seq,
+        sent_ns: unix_time_ns(),
+        position_m: [0.415, 0.115],
+        velocity_mps: [0.02, 0.0],
+        engaged: true,
+        clutch: false,
+        master_state: TeleopState::Enabled,
+    }
+}
+
+/// A state as the 2-DoF slave sends it while ENABLED (same encoded size).
+fn sample_state() -> SlaveState {
+    SlaveState {
+        seq: 0,
+        sent_ns: 0,
+        q_rad: JointVec::from_slice(&[0.3, 1.2]).unwrap_or_default(),
+        qd_radps: JointVec::from_slice(&[0.01, -0.02]).unwrap_or_default(),
+        ee_position_m: [0.415, 0.115],
+        manipulability: Spd2::new(0.02, 0.001, 0.03).unwrap_or(Spd2::IDENTITY),
+        state: TeleopState::Enabled,
+        last_applied_setpoint_seq: 0,
+        fault: None,
+    }
+}
+
+/// Encoded sizes of the two payloads, for the report.
+fn payload_sizes() -> (usize, usize) {
+    let mut buf = [0u8; MAX_MESSAGE_LEN];
+    let sp = encode(&Message::Setpoint(sample_setpoint(1)), &mut buf).unwrap_or(0);
+    let st = encode(&Message::SlaveState(sample_state()), &mut buf).unwrap_or(0);
+    (sp, st)
+}
+
+/// Put times by `seq % SLOTS` (the master's table, same idea).
+struct SendTimes {
+    seq: Vec<AtomicU64>,
+    ns: Vec<AtomicU64>,
+}
+
+impl SendTimes {
+    const SLOTS: usize = 8192;
+
+    fn new() -> Self {
+        Self {
+            seq: (0..Self::SLOTS).map(|_| AtomicU64::new(0)).collect(),
+            ns: (0..Self::SLOTS).map(|_| AtomicU64::new(0)).collect(),
+        }
+    }
+
+    fn store(&self, seq: u64, t: u64) {
+        let i = (seq % Self::SLOTS as u64) as usize;
+        self.ns[i].store(t, Ordering::Relaxed);
+        self.seq[i].store(seq, Ordering::Release);
+    }
+
+    fn get(&self, seq: u64) -> Option<u64> {
+        let i = (seq % Self::SLOTS as u64) as usize;
+        (self.seq[i].load(Ordering::Acquire) == seq).then(|| self.ns[i].load(Ordering::Relaxed))
+    }
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+async fn ping(a: PingArgs) -> Result<()> {
+    let net = NetArgs {
+        connect: vec![a.connect.clone()],
+        ..NetArgs::default()
+    };
+    let session = net.open().await?;
+    let publisher = session
+        .declare_publisher(format!("{}/ping", a.key))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(zerr)?;
+    let times = Arc::new(SendTimes::new());
+    let capacity = ((a.duration + 2.0) * f64::from(a.rate_hz)) as usize;
+    let samples = Arc::new(Mutex::new(Vec::<(u64, u64)>::with_capacity(capacity)));
+    let (sub_times, sub_samples) = (Arc::clone(&times), Arc::clone(&samples));
+    let last_ack = AtomicU64::new(0);
+    let _sub = session
+        .declare_subscriber(format!("{}/pong", a.key))
+        .callback(move |sample| {
+            let now = monotonic_ns();
+            if let Ok(st) = decode_as::<SlaveState>(&sample.payload().to_bytes()) {
+                let ack = st.last_applied_setpoint_seq;
+                if ack != last_ack.swap(ack, Ordering::Relaxed) {
+                    if let Some(t) = sub_times.get(ack) {
+                        if let Ok(mut v) = sub_samples.lock() {
+                            if v.len() < v.capacity() {
+                                v.push((ack, now.saturating_sub(t)));
+                            }
+                        }
+                    }
+                }
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    // Wait until the pong's subscriber is known (at most 5 s); the warm-up covers the rest.
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(5) {
+        if publisher
+            .matching_status()
+            .await
+            .map(|m| m.matching())
+            .unwrap_or(false)
+        {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let rate = a.rate_hz;
+    let duration = a.duration;
+    let rt_thread =
+        std::thread::Builder::new()
+            .name("ping-rt".into())
+            .spawn(move || -> Result<u64> {
+                let mut rt = RtLoop::new(rate)?;
+                let mut buf = [0u8; MAX_MESSAGE_LEN];
+                let mut seq = 0;
+                let mut put_errors = 0;
+                rt.run(|tick| {
+                    if tick.t_s >= duration {
+                        return std::ops::ControlFlow::Break(());
+                    }
+                    seq += 1;
+                    if let Ok(n) = encode(&Message::Setpoint(sample_setpoint(seq)), &mut buf) {
+                        if publisher.put(&buf[..n]).wait().is_ok() {
+                            times.store(seq, monotonic_ns());
+                        } else {
+                            put_errors += 1;
+                        }
+                    }
+                    std::ops::ControlFlow::Continue(())
+                });
+                Ok(put_errors)
+            })?;
+    let put_errors = tokio::task::spawn_blocking(move || rt_thread.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("ping thread panicked"))??;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let samples = samples.lock().map(|v| v.clone()).unwrap_or_default();
+    let _ = session.close().await;
+    if put_errors > 0 {
+        eprintln!("{put_errors} ping puts failed");
+    }
+    let mut text = String::from("setpoint_seq,rtt_ns\n");
+    for (s, ns) in samples {
+        text.push_str(&format!("{s},{ns}\n"));
+    }
+    std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))
+}
+
+async fn pong(a: PongArgs) -> Result<()> {
+    let stop = StopFlag::new();
+    stop_on_signals(stop.clone())?;
+    let net = NetArgs {
+        listen: vec![a.listen.clone()],
+        ..NetArgs::default()
+    };
+    let session = net.open().await?;
+    let publisher = session
+        .declare_publisher(format!("{}/pong", a.key))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(zerr)?;
+    let state_seq = AtomicU64::new(0);
+    let template = sample_state();
+    let _sub = session
+        .declare_subscriber(format!("{}/ping", a.key))
+        .callback(move |sample| {
+            if let Ok(sp) = decode_as::<Setpoint>(&sample.payload().to_bytes()) {
+                let mut st = template;
+                st.seq = state_seq.fetch_add(1, Ordering::Relaxed) + 1;
+                st.sent_ns = unix_time_ns();
+                st.last_applied_setpoint_seq = sp.seq;
+                let mut buf = [0u8; MAX_MESSAGE_LEN];
+                if let Ok(n) = encode(&Message::SlaveState(st), &mut buf) {
+                    let _ = publisher.put(&buf[..n]).wait();
+                }
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    let t0 = Instant::now();
+    while !stop.is_stopped() && t0.elapsed().as_secs_f64() < a.duration {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let _ = session.close().await;
+    Ok(())
+}
+
+// ---------------------------------------------------------------- orchestration
+
+fn self_exe() -> Result<PathBuf> {
+    std::env::current_exe().context("locating teleop-bench")
+}
+
+fn start_self(name: &str, args: &[String], dir: &Path) -> Result<std::process::Child> {
+    std::process::Command::new(self_exe()?)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(dir.join(format!("{name}.stdout")))?)
+        .stderr(std::fs::File::create(dir.join(format!("{name}.stderr")))?)
+        .spawn()
+        .with_context(|| format!("starting teleop-bench {name}"))
+}
+
+/// Kills a child on drop (a failed phase leaves nothing behind).
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_child(c: &mut std::process::Child, timeout: Duration, name: &str) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(status) = c.try_wait()? {
+            if status.success() {
+                return Ok(());
+            }
+            bail!("{name} exited with {status}");
+        }
+        if t0.elapsed() > timeout {
+            bail!("{name} did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn read_csv(path: &Path) -> Result<Vec<Vec<Option<u64>>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|f| f.parse().ok()).collect())
+        .collect())
+}
+
+/// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up.
+fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<Vec<u64>> {
+    let port = free_port()?;
+    let key = format!("bench/{}_{tag}", std::process::id());
+    let total = a.warmup + a.duration;
+    let mut pong = Reaped(start_self(
+        &format!("pong-{tag}"),
+        &[
+            "pong".into(),
+            "--listen".into(),
+            format!("tcp/127.0.0.1:{port}"),
+            "--key".into(),
+            key.clone(),
+            "--duration".into(),
+            (total + 20.0).to_string(),
+        ],
+        dir,
+    )?);
+    std::thread::sleep(Duration::from_millis(300));
+    let out = dir.join(format!("bare-{tag}.csv"));
+    let mut ping = Reaped(start_self(
+        &format!("ping-{tag}"),
+        &[
+            "ping".into(),
+            "--connect".into(),
+            format!("tcp/127.0.0.1:{port}"),
+            "--key".into(),
+            key,
+            "--duration".into(),
+            total.to_string(),
+            "--rate-hz".into(),
+            a.rate_hz.to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ],
+        dir,
+    )?);
+    wait_child(
+        &mut ping.0,
+        Duration::from_secs_f64(total + 30.0),
+        "teleop-bench ping",
+    )?;
+    let _ = std::process::Command::new("kill")
+        .arg("-TERM")
+        .arg(pong.0.id().to_string())
+        .status();
+    let _ = wait_child(&mut pong.0, Duration::from_secs(10), "teleop-bench pong");
+    let first = (a.warmup * f64::from(a.rate_hz)) as u64;
+    Ok(read_csv(&out)?
+        .into_iter()
+        .filter_map(
+            |r| match (r.first().copied().flatten(), r.get(1).copied().flatten()) {
+                (Some(seq), Some(ns)) if seq > first => Some(ns),
+                _ => None,
+            },
+        )
+        .collect())
+}
+
+struct StationData {
+    /// seq -> round trip, ns (master).
+    rtt: HashMap<u64, u64>,
+    /// seq -> (tick wait, processing, hand-over if known), ns (slave).
+    slave: HashMap<u64, (u64, u64, Option<u64>)>,
+    first_seq: u64,
+    master: serde_json::Value,
+    slave_summary: serde_json::Value,
+    enabled_s: f64,
+}
+
+fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
+    let port = free_port()?;
+    let cfg = write_file(dir, "slave.toml", SLAVE_NEAR_START_TOML)?;
+    // ~0.3-1 s of alignment before ENABLED, then `duration` s.
+    let master_s = a.duration + 1.5;
+    let slave_s = master_s + 1.0;
+    let p = |n: &str| dir.join(n).display().to_string();
+    let slave_args: Vec<String> = [
+        "--listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--station-config",
+        &cfg.display().to_string(),
+        "--rate-hz",
+        &a.rate_hz.to_string(),
+        "--duration",
+        &slave_s.to_string(),
+        "--record",
+        &p("slave.mcap"),
+        "--summary",
+        &p("slave.json"),
+        "--latency-samples",
+        &p("slave-samples.csv"),
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut slave = Station::start("slave-station", "slave", &slave_args, dir)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let master_args: Vec<String> = [
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--rate-hz",
+        &a.rate_hz.to_string(),
+        "--duration",
+        &master_s.to_string(),
+        "--record",
+        &p("master.mcap"),
+        "--summary",
+        &p("master.json"),
+        "--latency-samples",
+        &p("master-samples.csv"),
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut master = Station::start("master-station", "master", &master_args, dir)?;
+    let limit = Duration::from_secs_f64(slave_s + 30.0);
+    if !master.wait(limit)? {
+        bail!("master-station failed\n{}", master.logs());
+    }
+    if !slave.wait(limit)? {
+        bail!("slave-station failed\n{}", slave.logs());
+    }
+    let ms = read_json(&dir.join("master.json"))?;
+    let ss = read_json(&dir.join("slave.json"))?;
+    let enabled_at = integration_tests::transitions(&ms)
+        .into_iter()
+        .find(|t| t.1 == "enabled")
+        .map(|t| t.3)
+        .with_context(|| format!("the master never reached ENABLED\n{}", master.logs()))?;
+    let first_seq = (enabled_at * f64::from(a.rate_hz)).ceil() as u64 + 1;
+    let mut rtt = HashMap::new();
+    for r in read_csv(&dir.join("master-samples.csv"))? {
+        if let (Some(seq), Some(ns)) = (r.first().copied().flatten(), r.get(1).copied().flatten()) {
+            if seq >= first_seq {
+                rtt.insert(seq, ns);
+            }
+        }
+    }
+    let mut slave_map = HashMap::new();
+    for r in read_csv(&dir.join("slave-samples.csv"))? {
+        let g = |i: usize| r.get(i).copied().flatten();
+        if let (Some(seq), Some(w), Some(pr)) = (g(0), g(1), g(2)) {
+            if seq >= first_seq {
+                slave_map.insert(seq, (w, pr, g(3)));
+            }
+        }
+    }
+    Ok(StationData {
+        rtt,
+        slave: slave_map,
+        first_seq,
+        master: ms,
+        slave_summary: ss,
+        enabled_s: master_s - enabled_at,
+    })
+}
+
+// ---------------------------------------------------------------- analysis
+
+fn hist<I: IntoIterator<Item = u64>>(ns: I) -> (Percentiles, u64) {
+    let mut h = LatencyHistogram::new();
+    for v in ns {
+        h.record_ns(v);
+    }
+    (h.percentiles(), h.count())
+}
+
+/// Everything measured in one run (microseconds unless named otherwise).
+#[derive(Debug, Clone, Serialize)]
+struct RunResult {
+    bare_rtt_us: Percentiles,
+    bare_samples: u64,
+    bare_a_p50_us: f64,
+    bare_b_p50_us: f64,
+    station_rtt_us: Percentiles,
+    station_samples: u64,
+    tick_wait_us: Percentiles,
+    /// Station round trip minus the slave's tick wait, sample by sample.
+    rtt_minus_wait_us: Percentiles,
+    matched_samples: u64,
+    negative_differences: u64,
+    /// Slave: setpoint read at the tick -> state handed to the outbox.
+    slave_processing_us: Percentiles,
+    /// Slave: state queued by the control thread -> its put returned.
+    slave_handover_us: Percentiles,
+    /// Round trip minus tick wait, processing and hand-over: the two network legs plus the
+    /// receive paths, comparable to the bare round trip.
+    residual_us: Percentiles,
+    delta_p50_us: f64,
+    ratio_p50: f64,
+    master_lateness_us: Percentiles,
+    master_overruns: u64,
+    master_cycles: u64,
+    slave_lateness_us: Percentiles,
+    slave_overruns: u64,
+    slave_cycles: u64,
+    master_setpoint_handover_us: Percentiles,
+    /// The summaries' own figures over the whole run (alignment included).
+    summary_master_rtt_us: Percentiles,
+    summary_slave_tick_wait_us: Percentiles,
+    enabled_s: f64,
+    first_seq: u64,
+    master_seq_gaps: u64,
+    slave_seq_gaps: u64,
+    load_avg_1m: f64,
+}
+
+fn pct(v: &serde_json::Value) -> Percentiles {
+    serde_json::from_value(v.clone()).unwrap_or_default()
+}
+
+fn load_avg() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|x| x.parse().ok()))
+        .unwrap_or(f64::NAN)
+}
+
+fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
+    let load = load_avg();
+    eprintln!("run {i}: bare ping-pong A ({} s)", a.duration);
+    let bare_a = bare_phase(a, dir, "a")?;
+    eprintln!("run {i}: stations ({} s in ENABLED)", a.duration);
+    let st = station_phase(a, dir)?;
+    eprintln!("run {i}: bare ping-pong B ({} s)", a.duration);
+    let bare_b = bare_phase(a, dir, "b")?;
+
+    let (bare_rtt_us, bare_samples) = hist(bare_a.iter().chain(&bare_b).copied());
+    let (station_rtt_us, station_samples) = hist(st.rtt.values().copied());
+    let (tick_wait_us, _) = hist(st.slave.values().map(|s| s.0));
+    let mut diffs = Vec::with_capacity(st.rtt.len());
+    let mut residual = Vec::with_capacity(st.rtt.len());
+    let mut negative = 0;
+    for (seq, rtt) in &st.rtt {
+        if let Some((wait, proc_ns, handover)) = st.slave.get(seq) {
+            match rtt.checked_sub(*wait) {
+                Some(d) => diffs.push(d),
+                None => negative += 1,
+            }
+            if let Some(h) = handover {
+                residual.push(rtt.saturating_sub(wait + proc_ns + h));
+            }
+        }
+    }
+    let (rtt_minus_wait_us, matched) = hist(diffs);
+    let (residual_us, _) = hist(residual);
+    let (slave_processing_us, _) = hist(st.slave.values().map(|s| s.1));
+    let (slave_handover_us, _) = hist(st.slave.values().filter_map(|s| s.2));
+    let ml = &st.master["loop"];
+    let sl = &st.slave_summary["loop"];
+    let u = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
+    Ok(RunResult {
+        bare_rtt_us,
+        bare_samples,
+        bare_a_p50_us: hist(bare_a.iter().copied()).0.p50,
+        bare_b_p50_us: hist(bare_b.iter().copied()).0.p50,
+        station_rtt_us,
+        station_samples,
+        tick_wait_us,
+        delta_p50_us: rtt_minus_wait_us.p50 - bare_rtt_us.p50,
+        ratio_p50: rtt_minus_wait_us.p50 / bare_rtt_us.p50,
+        rtt_minus_wait_us,
+        matched_samples: matched,
+        negative_differences: negative,
+        slave_processing_us,
+        slave_handover_us,
+        residual_us,
+        master_lateness_us: pct(&ml["lateness_us"]),
+        master_overruns: u(&ml["overruns"]),
+        master_cycles: u(&ml["cycles"]),
+        slave_lateness_us: pct(&sl["lateness_us"]),
+        slave_overruns: u(&sl["overruns"]),
+        slave_cycles: u(&sl["cycles"]),
+        master_setpoint_handover_us: pct(&st.master["setpoint_publish_handover_us"]),
+        summary_master_rtt_us: pct(&st.master["link"]["latency_us"]),
+        summary_slave_tick_wait_us: pct(&st.slave_summary["setpoint_tick_wait_us"]),
+        enabled_s: st.enabled_s,
+        first_seq: st.first_seq,
+        master_seq_gaps: u(&st.master["link"]["seq_gaps"]),
+        slave_seq_gaps: u(&st.slave_summary["link"]["seq_gaps"]),
+        load_avg_1m: load,
+    })
+}
+
+/// One table row: name, unit, a value per run, and the target if any (`<=`).
+struct Metric {
+    name: &'static str,
+    values: Vec<f64>,
+    target: Option<f64>,
+}
+
+fn metrics(runs: &[RunResult]) -> Vec<Metric> {
+    type Get = fn(&RunResult) -> f64;
+    let rows: Vec<(&'static str, Get, Option<f64>)> = vec![
+        ("bare Zenoh RTT p50 (us)", |r| r.bare_rtt_us.p50, None),
+        ("bare Zenoh RTT p99 (us)", |r| r.bare_rtt_us.p99, None),
+        ("bare Zenoh RTT max (us)", |r| r.bare_rtt_us.max, None),
+        ("  bare RTT p50, phase A (us)", |r| r.bare_a_p50_us, None),
+        ("  bare RTT p50, phase B (us)", |r| r.bare_b_p50_us, None),
+        ("station RTT p50 (us)", |r| r.station_rtt_us.p50, None),
+        ("station RTT p99 (us)", |r| r.station_rtt_us.p99, None),
+        ("station RTT max (us)", |r| r.station_rtt_us.max, None),
+        ("slave tick wait p50 (us)", |r| r.tick_wait_us.p50, None),
+        ("slave tick wait p99 (us)", |r| r.tick_wait_us.p99, None),
+        (
+            "RTT - tick wait p50 (us)",
+            |r| r.rtt_minus_wait_us.p50,
+            None,
+        ),
+        (
+            "RTT - tick wait p99 (us)",
+            |r| r.rtt_minus_wait_us.p99,
+            None,
+        ),
+        (
+            "RTT - tick wait max (us)",
+            |r| r.rtt_minus_wait_us.max,
+            None,
+        ),
+        (
+            "(RTT - wait) p50 - bare p50 (us)",
+            |r| r.delta_p50_us,
+            Some(20.0),
+        ),
+        ("(RTT - wait) p50 / bare p50", |r| r.ratio_p50, Some(1.15)),
+        (
+            "  slave processing p50 (us)",
+            |r| r.slave_processing_us.p50,
+            None,
+        ),
+        (
+            "  slave pub hand-over p50 (us)",
+            |r| r.slave_handover_us.p50,
+            None,
+        ),
+        (
+            "  slave pub hand-over p99 (us)",
+            |r| r.slave_handover_us.p99,
+            None,
+        ),
+        (
+            "  residual (network legs) p50 (us)",
+            |r| r.residual_us.p50,
+            None,
+        ),
+        (
+            "master lateness p50 (us)",
+            |r| r.master_lateness_us.p50,
+            Some(60.0),
+        ),
+        (
+            "master lateness p99 (us)",
+            |r| r.master_lateness_us.p99,
+            Some(300.0),
+        ),
+        (
+            "master lateness max (us)",
+            |r| r.master_lateness_us.max,
+            None,
+        ),
+        ("master overruns", |r| r.master_overruns as f64, None),
+        (
+            "slave lateness p50 (us)",
+            |r| r.slave_lateness_us.p50,
+            Some(60.0),
+        ),
+        (
+            "slave lateness p99 (us)",
+            |r| r.slave_lateness_us.p99,
+            Some(300.0),
+        ),
+        ("slave lateness max (us)", |r| r.slave_lateness_us.max, None),
+        ("slave overruns", |r| r.slave_overruns as f64, None),
+        ("matched samples", |r| r.matched_samples as f64, None),
+        ("load average (1 min) at start", |r| r.load_avg_1m, None),
+    ];
+    rows.into_iter()
+        .map(|(name, get, target)| Metric {
+            name,
+            values: runs.iter().map(get).collect(),
+            target,
+        })
+        .collect()
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
+fn fmt(x: f64) -> String {
+    if !x.is_finite() {
+        "-".into()
+    } else if x.abs() >= 100.0 || x.fract() == 0.0 {
+        format!("{x:.0}")
+    } else if x.abs() >= 10.0 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.2}")
+    }
+}
+
+fn markdown(a: &RunArgs, runs: &[RunResult], rows: &[Metric]) -> String {
+    let (sp, st) = payload_sizes();
+    let mut md = String::new();
+    md.push_str(&format!(
+        "teleop-bench: {} run(s), {} s per phase at {} Hz; payloads {sp} B setpoint / {st} B \
+         slave state; {} cores\n\n",
+        runs.len(),
+        a.duration,
+        a.rate_hz,
+        std::thread::available_parallelism().map_or(0, usize::from)
+    ));
+    md.push_str("| metric |");
+    for i in 1..=runs.len() {
+        md.push_str(&format!(" run {i} |"));
+    }
+    md.push_str(" median | spread (min..max) | target | met |\n|---|");
+    for _ in runs {
+        md.push_str("---:|");
+    }
+    md.push_str("---:|---:|---:|:---:|\n");
+    for m in rows {
+        let name = m.name;
+        let med = median(&m.values);
+        let lo = m.values.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = m.values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        md.push_str(&format!("| {name} |"));
+        for v in &m.values {
+            md.push_str(&format!(" {} |", fmt(*v)));
+        }
+        let (target, met) = match m.target {
+            Some(t) => (
+                format!("<= {}", fmt(t)),
+                if med <= t { "yes" } else { "**no**" }.to_owned(),
+            ),
+            None => (String::new(), String::new()),
+        };
+        md.push_str(&format!(
+            " {} | {}..{} | {target} | {met} |\n",
+            fmt(med),
+            fmt(lo),
+            fmt(hi)
+        ));
+    }
+    md
+}
+
+fn run(a: &RunArgs) -> Result<()> {
+    if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 600.0) {
+        bail!("--duration must be in (0, 600] s, got {}", a.duration);
+    }
+    if !(a.warmup.is_finite() && a.warmup >= 0.0 && a.warmup <= 60.0) {
+        bail!("--warmup must be in [0, 60] s, got {}", a.warmup);
+    }
+    if a.runs == 0 || a.runs > 20 {
+        bail!("--runs must be in 1..=20, got {}", a.runs);
+    }
+    for b in ["master-station", "slave-station"] {
+        eprintln!("using {}", integration_tests::bin(b)?.display());
+    }
+    let tmp = tempfile::tempdir()?;
+    let base = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
+    let mut runs = Vec::new();
+    for i in 1..=a.runs {
+        let dir = base.join(format!("run{i}"));
+        std::fs::create_dir_all(&dir)?;
+        let r =
+            one_run(a, &dir, i).with_context(|| format!("run {i} (files in {})", dir.display()))?;
+        runs.push(r);
+    }
+    let rows = metrics(&runs);
+    let md = markdown(a, &runs, &rows);
+    print!("{md}");
+    if let Some(out) = &a.out {
+        if let Some(parent) = out.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        let (sp, st) = payload_sizes();
+        let medians: serde_json::Map<String, serde_json::Value> = rows
+            .iter()
+            .map(|m| (m.name.trim().to_owned(), median(&m.values).into()))
+            .collect();
+        let targets: Vec<serde_json::Value> = rows
+            .iter()
+            .filter_map(|m| {
+                m.target.map(|t| {
+                    let med = median(&m.values);
+                    serde_json::json!({"metric": m.name.trim(), "target_max": t,
+                        "median": med, "met": med <= t, "per_run": m.values})
+                })
+            })
+            .collect();
+        let json = serde_json::json!({
+            "duration_s": a.duration,
+            "rate_hz": a.rate_hz,
+            "warmup_s": a.warmup,
+            "payload_bytes": {"setpoint": sp, "slave_state": st},
+            "qos": {"congestion_control": "drop", "priority": "real_time", "express": true,
+                    "reliability": "default (reliable)"},
+            "runs": runs,
+            "median": medians,
+            "targets": targets,
+        });
+        write_json(out, &json).with_context(|| format!("writing {}", out.display()))?;
+        let md_path = out.with_extension("md");
+        std::fs::write(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
+        eprintln!("wrote {} and {}", out.display(), md_path.display());
+    }
+    Ok(())
+}
