@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# Build the station image, run the simulated master/slave pair on a private compose network
+# for ~30 s, print both summaries, check them, and clean up (compose down).
+#
+#   docker/run-pair.sh                       # build + run 30 s
+#   SKIP_BUILD=1 docker/run-pair.sh          # reuse manip-teleop/station:latest
+#   SLAVE_DURATION=40 MASTER_DURATION=38 docker/run-pair.sh
+#   MAX_TRACKING_M=0.005                     # threshold on the slave's tracking_error_m.max
+#
+# Exit status: 0 if both stations exited 0, the slave reached ENABLED and its tracking error
+# (max, while ENABLED) is <= MAX_TRACKING_M; 1 otherwise. Outputs stay in docker/out/.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+export SLAVE_DURATION="${SLAVE_DURATION:-30}"
+export MASTER_DURATION="${MASTER_DURATION:-$((SLAVE_DURATION - 2))}"
+max_tracking="${MAX_TRACKING_M:-0.005}"
+project="${COMPOSE_PROJECT:-manip-teleop-pair}"
+
+if docker compose version >/dev/null 2>&1; then
+    compose=(docker compose)
+elif command -v docker-compose >/dev/null; then
+    compose=(docker-compose)
+else
+    echo "run-pair.sh: neither 'docker compose' nor 'docker-compose' found" >&2; exit 2
+fi
+dc() { "${compose[@]}" -p "$project" -f "$here/compose.yml" "$@"; }
+
+cleanup() { dc down --volumes --remove-orphans >/dev/null 2>&1 || true; }
+trap cleanup EXIT INT TERM
+
+if [[ -z "${SKIP_BUILD:-}" ]]; then
+    "$here/build.sh"
+fi
+
+mkdir -p "$here/out"
+rm -f "$here/out"/{slave,master}.{json,mcap}
+cleanup
+
+echo "== run-pair: slave ${SLAVE_DURATION} s, master ${MASTER_DURATION} s (${compose[*]})"
+dc up -d
+slave_id="$(dc ps -q slave)"
+master_id="$(dc ps -q master)"
+codes="$(timeout $((SLAVE_DURATION + 60)) docker wait "$slave_id" "$master_id" || echo "timeout")"
+dc logs --no-color > "$here/out/compose.log" 2>&1 || true
+read -r slave_rc master_rc <<<"$(echo $codes)" || true
+echo "== exit codes: slave ${slave_rc:-?}, master ${master_rc:-?}"
+
+echo "== station output (docker/out/compose.log)"
+cat "$here/out/compose.log"
+
+fail=0
+for s in slave master; do
+    [[ -s "$here/out/$s.json" ]] || { echo "FAIL: no $s summary"; fail=1; }
+done
+[[ "${slave_rc:-1}" == 0 ]] || { echo "FAIL: slave exit status ${slave_rc:-?}"; fail=1; }
+[[ "${master_rc:-1}" == 0 ]] || { echo "FAIL: master exit status ${master_rc:-?}"; fail=1; }
+
+if [[ -s "$here/out/slave.json" ]]; then
+    echo "== slave.json digest"
+    jq -c '{tracking_error_m, hold, link: {rx: .link.rx, seq_gaps: .link.seq_gaps,
+            setpoint_age_us: .link.latency_us}, setpoint_tick_wait_us,
+            loop: {overruns: .loop.overruns, lateness_us: .loop.lateness_us},
+            transitions: [.state_transitions[] | "\(.t_s)s \(.from)->\(.to) (\(.reason))"]}' \
+        "$here/out/slave.json"
+    if ! jq -e 'any(.state_transitions[]; .to == "enabled")' "$here/out/slave.json" >/dev/null; then
+        echo "FAIL: the slave never reached ENABLED"; fail=1
+    fi
+    if ! jq -e --argjson m "$max_tracking" \
+            '.tracking_error_m.max != null and .tracking_error_m.max <= $m' \
+            "$here/out/slave.json" >/dev/null; then
+        echo "FAIL: slave tracking_error_m.max $(jq .tracking_error_m.max "$here/out/slave.json") > $max_tracking m"
+        fail=1
+    fi
+fi
+if [[ -s "$here/out/master.json" ]]; then
+    echo "== master.json digest"
+    jq -c '{round_trip_us: .link.latency_us, rx: .link.rx, seq_gaps: .link.seq_gaps,
+            slave_liveliness_lost, me_stale_ticks: .null_space.me_stale_ticks,
+            loop: {overruns: .loop.overruns, lateness_us: .loop.lateness_us},
+            transitions: [.state_transitions[] | "\(.t_s)s \(.from)->\(.to) (\(.reason))"]}' \
+        "$here/out/master.json"
+fi
+
+if [[ $fail == 0 ]]; then echo "== run-pair: PASS"; else echo "== run-pair: FAIL"; fi
+exit $fail
