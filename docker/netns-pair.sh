@@ -140,6 +140,32 @@ echo "== checks"
 echo "$verdict"
 grep -q '^FAIL' <<<"$verdict" && fail=1
 
+# The summary has only the max detection time over all HOLD entries. For each HOLD, show how
+# late the slave's own control loop was in the 100 ms before it (from /slave/internal in the
+# MCAP recording, JSON in uncompressed chunks): a HOLD detected late because the slave process
+# itself was stalled is told apart from one the cut caused.
+echo "== slave loop lateness before each HOLD (from slave.mcap)"
+python3 - "$out/slave.mcap" "$out/slave.json" <<'PY' || echo "(recording not readable this way)"
+import json, re, sys
+raw = open(sys.argv[1], "rb").read()
+summary = json.load(open(sys.argv[2]))
+ticks = []
+for m in re.finditer(rb'\{[^{}]*"lateness_us"[^{}]*\}', raw):
+    try:
+        o = json.loads(m.group(0))
+        ticks.append((float(o["t_s"]), float(o["lateness_us"])))
+    except (ValueError, KeyError):
+        pass
+if not ticks:
+    raise SystemExit(1)
+for t in summary["state_transitions"]:
+    if t["to"] != "hold":
+        continue
+    w = [l for (ts, l) in ticks if t["t_s"] - 0.1 <= ts <= t["t_s"]]
+    print(f'  hold at t={t["t_s"]:.3f} s ({t["from"]}, {t["reason"]}): '
+          f'max loop lateness {max(w, default=0) / 1000:.1f} ms over {len(w)} ticks')
+PY
+
 echo "== slave.json digest"
 jq -c '{tracking_error_m, hold, setpoint_age_us: .link.latency_us, seq_gaps: .link.seq_gaps,
         transitions: [.state_transitions[] | "\(.t_s)s \(.from)->\(.to) (\(.reason))"]}' \
