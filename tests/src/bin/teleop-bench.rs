@@ -262,31 +262,35 @@ async fn ping(a: PingArgs) -> Result<()> {
     }
     let rate = a.rate_hz;
     let duration = a.duration;
-    let rt_thread =
-        std::thread::Builder::new()
-            .name("ping-rt".into())
-            .spawn(move || -> Result<u64> {
-                let mut rt = RtLoop::new(rate)?;
-                let mut buf = [0u8; MAX_MESSAGE_LEN];
-                let mut seq = 0;
-                let mut put_errors = 0;
-                rt.run(|tick| {
-                    if tick.t_s >= duration {
-                        return std::ops::ControlFlow::Break(());
+    let rt_thread = std::thread::Builder::new().name("ping-rt".into()).spawn(
+        move || -> Result<(u64, Percentiles)> {
+            let mut rt = RtLoop::new(rate)?;
+            let mut buf = [0u8; MAX_MESSAGE_LEN];
+            let mut seq = 0;
+            let mut put_errors = 0;
+            // How long one put takes (also part of the stations' publisher hand-over).
+            let mut put_time = LatencyHistogram::new();
+            rt.run(|tick| {
+                if tick.t_s >= duration {
+                    return std::ops::ControlFlow::Break(());
+                }
+                seq += 1;
+                if let Ok(n) = encode(&Message::Setpoint(sample_setpoint(seq)), &mut buf) {
+                    let before = monotonic_ns();
+                    if publisher.put(&buf[..n]).wait().is_ok() {
+                        let after = monotonic_ns();
+                        times.store(seq, after);
+                        put_time.record_ns(after.saturating_sub(before));
+                    } else {
+                        put_errors += 1;
                     }
-                    seq += 1;
-                    if let Ok(n) = encode(&Message::Setpoint(sample_setpoint(seq)), &mut buf) {
-                        if publisher.put(&buf[..n]).wait().is_ok() {
-                            times.store(seq, monotonic_ns());
-                        } else {
-                            put_errors += 1;
-                        }
-                    }
-                    std::ops::ControlFlow::Continue(())
-                });
-                Ok(put_errors)
-            })?;
-    let put_errors = tokio::task::spawn_blocking(move || rt_thread.join())
+                }
+                std::ops::ControlFlow::Continue(())
+            });
+            Ok((put_errors, put_time.percentiles()))
+        },
+    )?;
+    let (put_errors, put_time) = tokio::task::spawn_blocking(move || rt_thread.join())
         .await?
         .map_err(|_| anyhow::anyhow!("ping thread panicked"))??;
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -295,6 +299,7 @@ async fn ping(a: PingArgs) -> Result<()> {
     if put_errors > 0 {
         eprintln!("{put_errors} ping puts failed");
     }
+    write_json(&a.out.with_extension("put.json"), &put_time)?;
     let mut text = String::from("setpoint_seq,rtt_ns\n");
     for (s, ns) in samples {
         text.push_str(&format!("{s},{ns}\n"));
@@ -396,7 +401,7 @@ fn read_csv(path: &Path) -> Result<Vec<Vec<Option<u64>>>> {
 }
 
 /// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up.
-fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<Vec<u64>> {
+fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentiles)> {
     let port = free_port()?;
     let key = format!("bench/{}_{tag}", std::process::id());
     let total = a.warmup + a.duration;
@@ -443,7 +448,8 @@ fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<Vec<u64>> {
         .status();
     let _ = wait_child(&mut pong.0, Duration::from_secs(10), "teleop-bench pong");
     let first = (a.warmup * f64::from(a.rate_hz)) as u64;
-    Ok(read_csv(&out)?
+    let put = pct(&read_json(&out.with_extension("put.json"))?);
+    let samples = read_csv(&out)?
         .into_iter()
         .filter_map(
             |r| match (r.first().copied().flatten(), r.get(1).copied().flatten()) {
@@ -451,7 +457,8 @@ fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<Vec<u64>> {
                 _ => None,
             },
         )
-        .collect())
+        .collect();
+    Ok((samples, put))
 }
 
 struct StationData {
@@ -593,6 +600,8 @@ struct RunResult {
     slave_overruns: u64,
     slave_cycles: u64,
     master_setpoint_handover_us: Percentiles,
+    /// Bare ping: duration of one `put`, p50 (mean of phases A and B).
+    bare_put_p50_us: f64,
     /// The summaries' own figures over the whole run (alignment included).
     summary_master_rtt_us: Percentiles,
     summary_slave_tick_wait_us: Percentiles,
@@ -617,11 +626,11 @@ fn load_avg() -> f64 {
 fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
     let load = load_avg();
     eprintln!("run {i}: bare ping-pong A ({} s)", a.duration);
-    let bare_a = bare_phase(a, dir, "a")?;
+    let (bare_a, put_a) = bare_phase(a, dir, "a")?;
     eprintln!("run {i}: stations ({} s in ENABLED)", a.duration);
     let st = station_phase(a, dir)?;
     eprintln!("run {i}: bare ping-pong B ({} s)", a.duration);
-    let bare_b = bare_phase(a, dir, "b")?;
+    let (bare_b, put_b) = bare_phase(a, dir, "b")?;
 
     let (bare_rtt_us, bare_samples) = hist(bare_a.iter().chain(&bare_b).copied());
     let (station_rtt_us, station_samples) = hist(st.rtt.values().copied());
@@ -670,6 +679,7 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
         slave_overruns: u(&sl["overruns"]),
         slave_cycles: u(&sl["cycles"]),
         master_setpoint_handover_us: pct(&st.master["setpoint_publish_handover_us"]),
+        bare_put_p50_us: (put_a.p50 + put_b.p50) / 2.0,
         summary_master_rtt_us: pct(&st.master["link"]["latency_us"]),
         summary_slave_tick_wait_us: pct(&st.slave_summary["setpoint_tick_wait_us"]),
         enabled_s: st.enabled_s,
@@ -739,6 +749,16 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
         (
             "  residual (network legs) p50 (us)",
             |r| r.residual_us.p50,
+            None,
+        ),
+        (
+            "  bare put() duration p50 (us)",
+            |r| r.bare_put_p50_us,
+            None,
+        ),
+        (
+            "  master pub hand-over p50 (us, not in RTT)",
+            |r| r.master_setpoint_handover_us.p50,
             None,
         ),
         (
