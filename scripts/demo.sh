@@ -6,11 +6,13 @@
 #
 #   scripts/demo.sh                 # ~62 s: alignment, then one full W at 2 cm/s
 #   DURATION=20 scripts/demo.sh     # shorter
+#   CONTROLLER=yoshikawa scripts/demo.sh  # tmi | yoshikawa | rehab
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 DURATION="${DURATION:-62}"
 PORT="${PORT:-7447}"
+CONTROLLER="${CONTROLLER:-tmi}"
 OUT="${OUT:-out/demo}"
 TARGET="${CARGO_TARGET_DIR:-target}"
 
@@ -31,6 +33,7 @@ fi
 
 echo "running the pair for $DURATION s (slave on tcp/127.0.0.1:$PORT)..."
 "$TARGET/release/master-station" --connect "tcp/127.0.0.1:$PORT" --duration "$DURATION" \
+    --controller "$CONTROLLER" \
     --record "$OUT/master.mcap" --summary "$OUT/master.json" | tee "$OUT/master.log"
 master_rc=${PIPESTATUS[0]}
 wait "$slave"

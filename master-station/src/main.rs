@@ -70,7 +70,7 @@ struct Cli {
     #[arg(long)]
     rig: Option<String>,
     /// Master and null-space law (overrides the config file).
-    #[arg(long = "mode", value_enum, id = "master_mode")]
+    #[arg(long = "controller", value_enum, id = "controller")]
     master_mode: Option<Mode>,
     /// Simulated master or an external device over Zenoh (overrides the config file).
     #[arg(long, value_enum)]
@@ -895,4 +895,16 @@ fn spawn_feeder(
         })
         .context("spawning the recorder feeder")?;
     Ok(handle)
+}
+
+#[cfg(test)]
+mod cli_tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// clap's own consistency checks (duplicate flags, bad groups), which release builds skip.
+    #[test]
+    fn command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
 }

@@ -324,3 +324,15 @@ fn cmd_trajectory(a: &TrajectoryArgs) -> Result<()> {
     println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(())
 }
+
+#[cfg(test)]
+mod cli_tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// clap's own consistency checks (duplicate flags, bad groups), which release builds skip.
+    #[test]
+    fn command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+}

@@ -740,3 +740,15 @@ fn spawn_feeder(
         .context("spawning the recorder feeder")?;
     Ok(handle)
 }
+
+#[cfg(test)]
+mod cli_tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// clap's own consistency checks (duplicate flags, bad groups), which release builds skip.
+    #[test]
+    fn command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+}
