@@ -179,18 +179,33 @@ fn sigstop_of_master_holds_slave_and_sigcont_resumes_through_aligning() -> Resul
     let hold = &ss["hold"];
     println!("slave hold: {hold}");
     let st = transitions(&ss);
-    let pos = |from: &str, to: &str, reason: &str| {
-        st.iter()
-            .position(|t| t.0 == from && t.1 == to && t.2 == reason)
-    };
-    let held = pos("enabled", "hold", "link_stale").unwrap_or_else(|| panic!("{st:?}"));
-    let resumed = pos("hold", "aligning", "link_restored").unwrap_or_else(|| panic!("{st:?}"));
+    // The HOLD that the ~1 s stop caused is the longest one (a loaded machine may add short
+    // ones of its own): it must come from a stale link, end with the link restored, and go on
+    // through ALIGNING to ENABLED.
+    let mut stop_hold: Option<(usize, usize)> = None;
+    for (i, t) in st.iter().enumerate() {
+        if !(t.0 == "enabled" && t.1 == "hold" && t.2 == "link_stale") {
+            continue;
+        }
+        let Some(j) = st
+            .iter()
+            .skip(i)
+            .position(|u| u.0 == "hold" && u.1 == "aligning" && u.2 == "link_restored")
+        else {
+            continue;
+        };
+        let j = i + j;
+        if stop_hold.is_none_or(|(a, b)| st[j].3 - st[i].3 > st[b].3 - st[a].3) {
+            stop_hold = Some((i, j));
+        }
+    }
+    let (held, resumed) =
+        stop_hold.unwrap_or_else(|| panic!("no link_stale hold resumed by link_restored: {st:?}"));
     let enabled_again = st
         .iter()
         .skip(resumed)
         .position(|t| t.0 == "aligning" && t.1 == "enabled");
-    assert!(held < resumed && enabled_again.is_some(), "{st:?}");
-    // The stop lasted ~1 s: the HOLD was not a blip.
+    assert!(enabled_again.is_some(), "{st:?}");
     assert!(st[resumed].3 - st[held].3 > 0.8, "{st:?}");
     let detect_ms = f(hold, &["detect_ms_max"]);
     // Detection is at most the budget, plus scheduling noise on a loaded 2-core machine.
