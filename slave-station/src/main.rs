@@ -27,14 +27,14 @@ use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, Statio
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
 use station_runtime::net::NetArgs;
-use station_runtime::outbox::spawn_outbox;
+use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
     JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkSummary, RejectReason, RxCounters, init_tracing, print_ignoring_broken_pipe,
-    stop_on_signals, write_json,
+    BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, init_tracing,
+    print_ignoring_broken_pipe, stop_on_signals, write_json,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition};
@@ -43,6 +43,10 @@ use zenoh::sample::SampleKind;
 
 use crate::config::SlaveConfig;
 use crate::core::{SlaveCore, SlaveInput, SlaveOutput, wire_state};
+
+/// A setpoint that took this much longer on the way than the fastest recent ones is stale
+/// (rejected as `stale`, never applied): it was queued behind an outage.
+const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
 
 /// Slave station of the teleoperation pair.
 #[derive(Debug, Parser)]
@@ -174,6 +178,10 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         .clone()
         .zip(channels.as_ref().map(|c| c.rejected));
     let burst = Mutex::new(BurstLog::new(Duration::from_secs(1)));
+    let staleness = Mutex::new(StalenessFilter::new(
+        SETPOINT_MAX_EXTRA_DELAY,
+        Duration::from_secs(10),
+    ));
     let setpoint_key = keys::setpoint(&rig);
     let _sp_sub = session
         .declare_subscriber(&setpoint_key)
@@ -183,6 +191,14 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
             let verdict = match decode_as::<Setpoint>(&bytes) {
                 Ok(sp) if !SlaveCore::reachable(&robot, sp.position_m) => {
                     Err(RejectReason::OutOfWorkspace)
+                }
+                // Queued behind an outage (e.g. a TCP backlog after a cut): never applied.
+                Ok(sp)
+                    if !staleness
+                        .lock()
+                        .is_ok_and(|mut f| f.is_fresh(unix_time_ns(), sp.sent_ns)) =>
+                {
+                    Err(RejectReason::Stale)
                 }
                 Ok(sp) => Ok(sp),
                 Err(e) => Err(RejectReason::of(&e)),
@@ -287,11 +303,15 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         Vec::<(u64, u64)>::with_capacity(sample_capacity),
     )));
     let pub_handover = Arc::clone(&handover);
-    let (mut outbox, outbox_thread) = spawn_outbox(
+    let (mut outbox, outbox_thread) = spawn_outbox_with(
         "slave-pub",
         vec![state_pub],
         1024,
         stop.clone(),
+        // One state every `state_decimation` periods: the spin window's clock.
+        config
+            .publisher
+            .wait(1_000_000_000 / u64::from(config.rate_hz) * u64::from(config.state_decimation)),
         move |frame, _| {
             let ns = monotonic_ns().saturating_sub(frame.queued_ns);
             if let Ok(mut h) = pub_handover.lock() {
