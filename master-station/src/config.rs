@@ -4,6 +4,7 @@
 //! the names. `master-station --print-default-config` prints it.
 
 use serde::{Deserialize, Serialize};
+use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::RtSettings;
 use station_runtime::teleop::TeleopConfig;
 
@@ -119,6 +120,10 @@ pub struct MasterConfig {
     pub teleop: TeleopConfig,
     /// Real-time settings of the control thread.
     pub rt: RtSettings,
+    /// Publisher thread: `spin_us = 0` parks between frames (the default); `spin_us > 0`
+    /// spins at most that long per control period around the next expected frame, which
+    /// saves the wake-up of a parked thread and costs up to `spin_us / period` of one core.
+    pub publisher: PublisherSettings,
 }
 
 impl Default for MasterConfig {
@@ -137,6 +142,7 @@ impl Default for MasterConfig {
             operator: OperatorConfig::default(),
             teleop: TeleopConfig::default(),
             rt: RtSettings::default(),
+            publisher: PublisherSettings::default(),
         }
     }
 }
@@ -210,6 +216,10 @@ impl MasterConfig {
                 ),
             });
         }
+        self.publisher.validate().map_err(|why| ConfigError {
+            field: "publisher.spin_us",
+            why,
+        })?;
         self.teleop.validate().map_err(|e| ConfigError {
             field: "teleop",
             why: e.to_string(),
@@ -251,6 +261,11 @@ mod tests {
         assert!(c.validate().is_err());
         let c: MasterConfig = toml::from_str("rig = \"\"").unwrap();
         assert!(c.validate().is_err());
+        assert!(toml::from_str::<MasterConfig>("[publisher]\nspin = 1").is_err());
+        let c: MasterConfig = toml::from_str("[publisher]\nspin_us = 20000").unwrap();
+        assert!(c.validate().is_err());
+        let c: MasterConfig = toml::from_str("[publisher]\nspin_us = 200").unwrap();
+        c.validate().unwrap();
     }
 
     #[test]

@@ -38,7 +38,7 @@ use protocol::{
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
 use station_runtime::net::NetArgs;
-use station_runtime::outbox::spawn_outbox;
+use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
     ChannelId, JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
 };
@@ -484,11 +484,15 @@ async fn run<const N: usize>(
     let handover = Arc::new(Mutex::new(LatencyHistogram::new()));
     let pub_handover = Arc::clone(&handover);
     let sp_rec = rec_handle.clone().zip(channels.map(|c| c.setpoint_tx));
-    let (mut outbox, outbox_thread) = spawn_outbox(
+    let (mut outbox, outbox_thread) = spawn_outbox_with(
         "master-pub",
         vec![sp_pub, torque_pub],
         1024,
         stop.clone(),
+        // One setpoint (and torque) per period: the spin window's clock.
+        config
+            .publisher
+            .wait(1_000_000_000 / u64::from(config.rate_hz)),
         move |frame, t| {
             if frame.topic == 0 {
                 pub_times.store(frame.seq, t);

@@ -4,6 +4,7 @@
 //! the names. `slave-station --print-default-config` prints this file with its defaults.
 
 use serde::{Deserialize, Serialize};
+use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::RtSettings;
 use station_runtime::teleop::TeleopConfig;
 
@@ -40,6 +41,10 @@ pub struct SlaveConfig {
     pub teleop: TeleopConfig,
     /// Real-time settings of the control thread.
     pub rt: RtSettings,
+    /// Publisher thread: `spin_us = 0` parks between frames (the default); `spin_us > 0`
+    /// spins at most that long per control period around the next expected frame, which
+    /// saves the wake-up of a parked thread and costs up to `spin_us / period` of one core.
+    pub publisher: PublisherSettings,
 }
 
 impl Default for SlaveConfig {
@@ -60,6 +65,7 @@ impl Default for SlaveConfig {
             pd_kd_nms_per_rad: [pd.kd[0], pd.kd[1]],
             teleop: TeleopConfig::default(),
             rt: RtSettings::default(),
+            publisher: PublisherSettings::default(),
         }
     }
 }
@@ -133,6 +139,10 @@ impl SlaveConfig {
                 ),
             });
         }
+        self.publisher.validate().map_err(|why| ConfigError {
+            field: "publisher.spin_us",
+            why,
+        })?;
         self.teleop.validate().map_err(|e| ConfigError {
             field: "teleop",
             why: e.to_string(),
@@ -167,6 +177,11 @@ mod tests {
         assert!(c.validate().is_err());
         let c: SlaveConfig = toml::from_str("watchdog_budget_ms = 1.0").unwrap();
         assert!(c.validate().is_err());
+        assert!(toml::from_str::<SlaveConfig>("[publisher]\nspin = 1").is_err());
+        let c: SlaveConfig = toml::from_str("[publisher]\nspin_us = 20000").unwrap();
+        assert!(c.validate().is_err());
+        let c: SlaveConfig = toml::from_str("[publisher]\nspin_us = 200").unwrap();
+        c.validate().unwrap();
     }
 
     #[test]
