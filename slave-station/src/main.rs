@@ -27,7 +27,7 @@ use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, Statio
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
 use station_runtime::net::NetArgs;
-use station_runtime::outbox::spawn_outbox;
+use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
     JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
 };
@@ -303,11 +303,15 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         Vec::<(u64, u64)>::with_capacity(sample_capacity),
     )));
     let pub_handover = Arc::clone(&handover);
-    let (mut outbox, outbox_thread) = spawn_outbox(
+    let (mut outbox, outbox_thread) = spawn_outbox_with(
         "slave-pub",
         vec![state_pub],
         1024,
         stop.clone(),
+        // One state every `state_decimation` periods: the spin window's clock.
+        config
+            .publisher
+            .wait(1_000_000_000 / u64::from(config.rate_hz) * u64::from(config.state_decimation)),
         move |frame, _| {
             let ns = monotonic_ns().saturating_sub(frame.queued_ns);
             if let Ok(mut h) = pub_handover.lock() {
