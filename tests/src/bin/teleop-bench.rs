@@ -92,6 +92,10 @@ struct RunArgs {
     /// Keep every run's files (summaries, samples, recordings, logs) under this directory.
     #[arg(long, value_name = "DIR")]
     keep: Option<PathBuf>,
+    /// Publisher spin window of both stations, us (`[publisher] spin_us` in the station
+    /// configs the bench writes); 0 = park, the stations' default.
+    #[arg(long, default_value_t = 0)]
+    publisher_spin_us: u32,
 }
 
 #[derive(Debug, Args)]
@@ -470,11 +474,24 @@ struct StationData {
     master: serde_json::Value,
     slave_summary: serde_json::Value,
     enabled_s: f64,
+    /// The slave station's wall time (it outlives the master), s.
+    wall_s: f64,
 }
 
 fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
     let port = free_port()?;
-    let cfg = write_file(dir, "slave.toml", SLAVE_NEAR_START_TOML)?;
+    // The spin window is appended only when asked for, so the default run is unchanged.
+    let publisher = if a.publisher_spin_us > 0 {
+        format!("\n[publisher]\nspin_us = {}\n", a.publisher_spin_us)
+    } else {
+        String::new()
+    };
+    let cfg = write_file(
+        dir,
+        "slave.toml",
+        &format!("{SLAVE_NEAR_START_TOML}{publisher}"),
+    )?;
+    let master_cfg = write_file(dir, "master.toml", &publisher)?;
     // ~0.3-1 s of alignment before ENABLED, then `duration` s.
     let master_s = a.duration + 1.5;
     let slave_s = master_s + 1.0;
@@ -498,11 +515,14 @@ fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
     .iter()
     .map(|s| (*s).to_owned())
     .collect();
+    let slave_started = std::time::Instant::now();
     let mut slave = Station::start("slave-station", "slave", &slave_args, dir)?;
     std::thread::sleep(Duration::from_millis(300));
     let master_args: Vec<String> = [
         "--connect",
         &format!("tcp/127.0.0.1:{port}"),
+        "--station-config",
+        &master_cfg.display().to_string(),
         "--rate-hz",
         &a.rate_hz.to_string(),
         "--duration",
@@ -525,6 +545,7 @@ fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
     if !slave.wait(limit)? {
         bail!("slave-station failed\n{}", slave.logs());
     }
+    let wall_s = slave_started.elapsed().as_secs_f64();
     let ms = read_json(&dir.join("master.json"))?;
     let ss = read_json(&dir.join("slave.json"))?;
     let enabled_at = integration_tests::transitions(&ms)
@@ -557,6 +578,7 @@ fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
         master: ms,
         slave_summary: ss,
         enabled_s: master_s - enabled_at,
+        wall_s,
     })
 }
 
@@ -610,10 +632,27 @@ struct RunResult {
     master_seq_gaps: u64,
     slave_seq_gaps: u64,
     load_avg_1m: f64,
+    /// CPU time of both station processes over the slave's wall time, % of one core.
+    station_cpu_pct: f64,
 }
 
 fn pct(v: &serde_json::Value) -> Percentiles {
     serde_json::from_value(v.clone()).unwrap_or_default()
+}
+
+/// CPU time (user + system) of the reaped children of this process, s (`cutime` + `cstime`
+/// of `/proc/self/stat`, in USER_HZ = 100 ticks per second).
+fn children_cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            // Fields after the `(comm)`: state is field 3, cutime 16, cstime 17.
+            let rest = s.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let t = |i: usize| f.get(i - 3).and_then(|x| x.parse::<f64>().ok());
+            Some((t(16)? + t(17)?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
 }
 
 fn load_avg() -> f64 {
@@ -628,7 +667,11 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
     eprintln!("run {i}: bare ping-pong A ({} s)", a.duration);
     let (bare_a, put_a) = bare_phase(a, dir, "a")?;
     eprintln!("run {i}: stations ({} s in ENABLED)", a.duration);
+    let cpu_before = children_cpu_s();
     let st = station_phase(a, dir)?;
+    // Both stations' CPU time (user + system, reaped children of this process) over their
+    // wall time: ~0.15 s of the phase is spent before the master starts.
+    let station_cpu_s = children_cpu_s() - cpu_before;
     eprintln!("run {i}: bare ping-pong B ({} s)", a.duration);
     let (bare_b, put_b) = bare_phase(a, dir, "b")?;
 
@@ -687,6 +730,7 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
         master_seq_gaps: u(&st.master["link"]["seq_gaps"]),
         slave_seq_gaps: u(&st.slave_summary["link"]["seq_gaps"]),
         load_avg_1m: load,
+        station_cpu_pct: 100.0 * station_cpu_s / st.wall_s,
     })
 }
 
@@ -791,6 +835,11 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
         ("slave overruns", |r| r.slave_overruns as f64, None),
         ("matched samples", |r| r.matched_samples as f64, None),
         ("load average (1 min) at start", |r| r.load_avg_1m, None),
+        (
+            "stations CPU, both (% of one core)",
+            |r| r.station_cpu_pct,
+            None,
+        ),
     ];
     rows.into_iter()
         .map(|(name, get, target)| Metric {
@@ -832,11 +881,12 @@ fn markdown(a: &RunArgs, runs: &[RunResult], rows: &[Metric]) -> String {
     let mut md = String::new();
     md.push_str(&format!(
         "teleop-bench: {} run(s), {} s per phase at {} Hz; payloads {sp} B setpoint / {st} B \
-         slave state; {} cores\n\n",
+         slave state; {} cores; stations' publisher spin_us = {}\n\n",
         runs.len(),
         a.duration,
         a.rate_hz,
-        std::thread::available_parallelism().map_or(0, usize::from)
+        std::thread::available_parallelism().map_or(0, usize::from),
+        a.publisher_spin_us
     ));
     md.push_str("| metric |");
     for i in 1..=runs.len() {
@@ -922,6 +972,7 @@ fn run(a: &RunArgs) -> Result<()> {
             "duration_s": a.duration,
             "rate_hz": a.rate_hz,
             "warmup_s": a.warmup,
+            "publisher_spin_us": a.publisher_spin_us,
             "payload_bytes": {"setpoint": sp, "slave_state": st},
             "qos": {"congestion_control": "drop", "priority": "real_time", "express": true,
                     "reliability": "default (reliable)"},
