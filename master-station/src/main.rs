@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -100,6 +100,9 @@ struct Cli {
     #[command(flatten)]
     net: NetArgs,
 }
+
+/// Without any slave state for this long, the master logs that it sees no slave.
+const NO_SLAVE_WARNING_AFTER: Duration = Duration::from_secs(2);
 
 const STATE_NAMES: [TeleopState; 5] = [
     TeleopState::Disabled,
@@ -517,13 +520,29 @@ async fn run<const N: usize>(
     let hb_stop = stop.clone();
     let hb_period = Duration::from_secs_f64(1.0 / config.heartbeat_hz);
     let tmi_mode = config.mode == Mode::Tmi;
+    let hb_rx = Arc::clone(&st_counters);
+    let hb_state_key = keys::slave_state(&rig).to_string();
     let heartbeat = tokio::spawn(async move {
         let mut seq = 0;
         let mut tick = tokio::time::interval(hb_period);
         let mut reported_stale: Option<bool> = None;
+        let started = Instant::now();
+        let mut reported_no_slave = false;
         while !hb_stop.is_stopped() {
             tick.tick().await;
             seq += 1;
+            // An unreachable or absent slave leaves the master safely disengaged; say so once.
+            if !reported_no_slave
+                && started.elapsed() > NO_SLAVE_WARNING_AFTER
+                && hb_rx.rx.load(Ordering::Relaxed) == 0
+            {
+                tracing::warn!(
+                    "no slave state received on {hb_state_key} after {} s: is the slave running and reachable \
+                     (check --connect / --listen)? Staying disengaged.",
+                    NO_SLAVE_WARNING_AFTER.as_secs()
+                );
+                reported_no_slave = true;
+            }
             let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
             let stale = hb_stale.load(Ordering::Relaxed);
             if tmi_mode && reported_stale != Some(stale) && (stale || reported_stale.is_some()) {

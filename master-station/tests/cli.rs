@@ -61,3 +61,30 @@ fn zenoh_mode_and_controller_are_separate_flags() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("peer"));
 }
+
+#[test]
+fn unreachable_slave_endpoint_is_reported_and_nothing_engages() {
+    // Nothing listens on port 1 of the loopback: the master must stay disengaged and say why.
+    let dir = std::env::temp_dir().join(format!("master-unreachable-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let summary = dir.join("summary.json");
+    let o = run(&[
+        "--connect",
+        "tcp/127.0.0.1:1",
+        "--duration",
+        "3",
+        "--summary",
+        summary.to_str().expect("utf-8"),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("no slave state received"), "{stderr}");
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&summary).expect("summary")).expect("JSON");
+    assert_eq!(s["final_state"], "disabled", "{s}");
+    assert_eq!(
+        s["state_transitions"].as_array().map(Vec::len),
+        Some(0),
+        "{s}"
+    );
+}
