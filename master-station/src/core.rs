@@ -369,7 +369,7 @@ impl<const N: usize> MasterCore<N> {
             velocity_mps: [v.x, v.y],
             engaged: state.is_engaged(),
             clutch: self.clutch_pressed,
-            master_state: crate::wire_state(state),
+            master_state: state.to_wire(),
         };
         MasterStep {
             state,

@@ -116,18 +116,6 @@ fn state_index(s: TeleopState) -> u8 {
     STATE_NAMES.iter().position(|x| *x == s).unwrap_or(0) as u8
 }
 
-/// The wire enum of a state.
-#[must_use]
-pub const fn wire_state(s: TeleopState) -> protocol::TeleopState {
-    match s {
-        TeleopState::Disabled => protocol::TeleopState::Disabled,
-        TeleopState::Aligning => protocol::TeleopState::Aligning,
-        TeleopState::Enabled => protocol::TeleopState::Enabled,
-        TeleopState::Hold => protocol::TeleopState::Hold,
-        TeleopState::Fault => protocol::TeleopState::Fault,
-    }
-}
-
 /// Send times of recent setpoints, by `seq % SLOTS`, for the round-trip measurement.
 struct SendTimes {
     seq: Vec<AtomicU64>,
@@ -557,7 +545,7 @@ async fn run<const N: usize>(
                 role: StationRole::Master,
                 seq,
                 sent_ns: unix_time_ns(),
-                state: wire_state(state),
+                state: state.to_wire(),
                 fault: None,
             };
             if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {

@@ -39,6 +39,18 @@ pub enum TeleopState {
 }
 
 impl TeleopState {
+    /// The same state as the wire protocol's enum.
+    #[must_use]
+    pub const fn to_wire(self) -> protocol::TeleopState {
+        match self {
+            Self::Disabled => protocol::TeleopState::Disabled,
+            Self::Aligning => protocol::TeleopState::Aligning,
+            Self::Enabled => protocol::TeleopState::Enabled,
+            Self::Hold => protocol::TeleopState::Hold,
+            Self::Fault => protocol::TeleopState::Fault,
+        }
+    }
+
     /// Lower-case name: `disabled`, `aligning`, `enabled`, `hold`, `fault`.
     #[must_use]
     pub const fn as_str(self) -> &'static str {

@@ -383,22 +383,10 @@ impl SlaveCore {
             qd_radps: JointVec::try_from(out.qd).unwrap_or_default(),
             ee_position_m: out.ee,
             manipulability: out.me,
-            state: wire_state(out.state),
+            state: out.state.to_wire(),
             last_applied_setpoint_seq: self.last_applied_seq,
             fault: self.fault_reason(),
         }
-    }
-}
-
-/// The wire enum of a state.
-#[must_use]
-pub const fn wire_state(s: TeleopState) -> protocol::TeleopState {
-    match s {
-        TeleopState::Disabled => protocol::TeleopState::Disabled,
-        TeleopState::Aligning => protocol::TeleopState::Aligning,
-        TeleopState::Enabled => protocol::TeleopState::Enabled,
-        TeleopState::Hold => protocol::TeleopState::Hold,
-        TeleopState::Fault => protocol::TeleopState::Fault,
     }
 }
 

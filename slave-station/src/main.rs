@@ -42,7 +42,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
 use crate::config::SlaveConfig;
-use crate::core::{SlaveCore, SlaveInput, SlaveOutput, wire_state};
+use crate::core::{SlaveCore, SlaveInput, SlaveOutput};
 
 /// A setpoint that took this much longer on the way than the fastest recent ones is stale
 /// (rejected as `stale`, never applied): it was queued behind an outage.
@@ -340,7 +340,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 role: StationRole::Slave,
                 seq,
                 sent_ns: unix_time_ns(),
-                state: wire_state(state),
+                state: state.to_wire(),
                 fault: None,
             };
             if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {
