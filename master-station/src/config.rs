@@ -147,40 +147,13 @@ impl Default for MasterConfig {
     }
 }
 
-/// A configuration value out of range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("config `{field}`: {why}")]
-pub struct ConfigError {
-    /// Field name.
-    pub field: &'static str,
-    /// What is wrong.
-    pub why: String,
-}
-
-fn positive(field: &'static str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(ConfigError {
-            field,
-            why: format!("must be finite and > 0, got {v}"),
-        })
-    }
-}
+pub use station_runtime::station::ConfigError;
+use station_runtime::station::{positive, validate_rig_and_rate};
 
 impl MasterConfig {
     /// Checks every value.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        protocol::keys::Rig::new(&self.rig).map_err(|e| ConfigError {
-            field: "rig",
-            why: e.to_string(),
-        })?;
-        if self.rate_hz == 0 || self.rate_hz > station_runtime::RtLoop::MAX_RATE_HZ {
-            return Err(ConfigError {
-                field: "rate_hz",
-                why: format!("must be 1..=20000, got {}", self.rate_hz),
-            });
-        }
+        validate_rig_and_rate(&self.rig, self.rate_hz)?;
         if self.record_decimation == 0 {
             return Err(ConfigError {
                 field: "record_decimation",

@@ -81,6 +81,44 @@ impl RejectReason {
     }
 }
 
+/// A station configuration value out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config `{field}`: {why}")]
+pub struct ConfigError {
+    /// Field name.
+    pub field: &'static str,
+    /// What is wrong.
+    pub why: String,
+}
+
+/// `v` must be finite and positive.
+pub fn positive(field: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            field,
+            why: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+/// The checks every station configuration shares: a valid rig name and a loop rate the
+/// real-time loop accepts.
+pub fn validate_rig_and_rate(rig: &str, rate_hz: u32) -> Result<(), ConfigError> {
+    protocol::keys::Rig::new(rig).map_err(|e| ConfigError {
+        field: "rig",
+        why: e.to_string(),
+    })?;
+    if rate_hz == 0 || rate_hz > crate::RtLoop::MAX_RATE_HZ {
+        return Err(ConfigError {
+            field: "rate_hz",
+            why: format!("must be 1..=20000, got {rate_hz}"),
+        });
+    }
+    Ok(())
+}
+
 /// Rejects messages that spent much longer on the way than the fastest recent ones, without
 /// assuming synchronised clocks.
 ///
