@@ -483,16 +483,16 @@ async fn run<const N: usize>(
         // One setpoint (and torque) per period: the spin window's clock.
         config
             .publisher
-            .wait(1_000_000_000 / u64::from(config.rate_hz)),
-        move |frame, t| {
+            .options(1_000_000_000 / u64::from(config.rate_hz), &config.rt.cpus),
+        move |frame, sent| {
             if frame.topic == 0 {
-                pub_times.store(frame.seq, t);
+                pub_times.store(frame.seq, sent.unix_ns);
                 if let Ok(mut h) = pub_handover.lock() {
-                    h.record_ns(monotonic_ns().saturating_sub(frame.queued_ns));
+                    h.record_ns(sent.done_ns.saturating_sub(frame.queued_ns));
                 }
                 if let Some((h, ch)) = &sp_rec {
                     if let Ok(protocol::Message::Setpoint(sp)) = protocol::decode(frame.payload()) {
-                        let _ = h.submit_json(*ch, t, &sp);
+                        let _ = h.submit_json(*ch, sent.unix_ns, &sp);
                     }
                 }
             }

@@ -49,6 +49,18 @@ impl Frame {
     }
 }
 
+/// When a frame went out, passed to the `on_sent` hook of [`spawn_outbox`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sent {
+    /// UNIX time when the `put` returned, ns (for the messages' clocks).
+    pub unix_ns: u64,
+    /// `rt::monotonic_ns` when the publisher thread took the frame, just before its `put`:
+    /// `picked_ns - frame.queued_ns` is the hand-over (encode, push, wake-up).
+    pub picked_ns: u64,
+    /// `rt::monotonic_ns` when the `put` returned: `done_ns - picked_ns` is the `put`.
+    pub done_ns: u64,
+}
+
 /// Counters of an outbox, shared between the control thread and the publisher thread.
 #[derive(Debug, Default)]
 pub struct OutboxCounters {
@@ -137,13 +149,108 @@ pub enum OutboxWait {
     },
 }
 
-/// The publisher-thread settings of a station's config file (`[publisher]`); off by default.
+/// Where the publisher thread runs (`[publisher] cpus` in a station's config file).
+///
+/// In TOML: `cpus = "control"` (the default), `cpus = "inherit"` or a list such as `cpus = [1]`.
+///
+/// Waking a parked thread on another CPU costs an inter-processor interrupt, and on a VM
+/// waking an idle virtual CPU costs a VM exit and entry (10-40 us measured on the 2-core VM,
+/// see docs/stations.md#benchmarks); a thread woken on the CPU that wakes it, which is about
+/// to sleep, starts in a few microseconds. So by default the publisher thread goes where the
+/// control thread is pinned.
+///
+/// ```
+/// use station_runtime::outbox::{PublisherCpus, PublisherSettings};
+///
+/// let s: PublisherSettings = serde_json::from_str(r#"{"cpus": [1]}"#).unwrap();
+/// assert_eq!(s.cpus, PublisherCpus::List(vec![1]));
+/// let s: PublisherSettings = serde_json::from_str(r#"{"cpus": "inherit"}"#).unwrap();
+/// assert_eq!(s.cpus.resolve(&[0]), Vec::<usize>::new());
+/// assert_eq!(PublisherCpus::default().resolve(&[0]), vec![0]);
+/// assert!(serde_json::from_str::<PublisherSettings>(r#"{"cpus": "same"}"#).is_err());
+/// ```
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum PublisherCpus {
+    /// The control thread's CPUs (`[rt] cpus`); unpinned when the control thread is.
+    #[default]
+    Control,
+    /// The affinity inherited from the process (never pinned).
+    Inherit,
+    /// These CPUs (an empty list is the same as [`PublisherCpus::Inherit`]).
+    List(Vec<usize>),
+}
+
+impl PublisherCpus {
+    /// The CPUs to pin the publisher thread to, given the control thread's (`[rt] cpus`);
+    /// empty: do not pin.
+    #[must_use]
+    pub fn resolve(&self, control_cpus: &[usize]) -> Vec<usize> {
+        match self {
+            Self::Control => control_cpus.to_vec(),
+            Self::Inherit => Vec::new(),
+            Self::List(cpus) => cpus.clone(),
+        }
+    }
+}
+
+impl Serialize for PublisherCpus {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Control => s.serialize_str("control"),
+            Self::Inherit => s.serialize_str("inherit"),
+            Self::List(cpus) => cpus.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for PublisherCpus {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = PublisherCpus;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(r#""control", "inherit" or a list of CPU indices such as [1]"#)
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                match v {
+                    "control" => Ok(PublisherCpus::Control),
+                    "inherit" => Ok(PublisherCpus::Inherit),
+                    other => Err(E::invalid_value(serde::de::Unexpected::Str(other), &self)),
+                }
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Self::Value, A::Error> {
+                let mut cpus = Vec::new();
+                while let Some(cpu) = seq.next_element::<usize>()? {
+                    cpus.push(cpu);
+                }
+                Ok(PublisherCpus::List(cpus))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
+/// The publisher-thread settings of a station's config file (`[publisher]`).
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PublisherSettings {
     /// Spin window of the publisher thread per control period, us; 0 parks (the default).
     /// CPU cost: at most `spin_us / period` of one core. See [`OutboxWait::SpinThenPark`].
     pub spin_us: u32,
+    /// Where the publisher thread runs; by default with the control thread.
+    pub cpus: PublisherCpus,
+}
+
+/// How a publisher thread waits and where it runs, resolved from [`PublisherSettings`].
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct OutboxOptions {
+    /// How it waits for frames.
+    pub wait: OutboxWait,
+    /// CPUs to pin it to; empty: not pinned.
+    pub cpus: Vec<usize>,
 }
 
 impl PublisherSettings {
@@ -163,6 +270,16 @@ impl PublisherSettings {
         }
     }
 
+    /// Wait strategy and CPUs for a control thread that pushes every `period_ns` and is pinned
+    /// to `control_cpus` (`[rt] cpus`, empty when not pinned).
+    #[must_use]
+    pub fn options(&self, period_ns: u64, control_cpus: &[usize]) -> OutboxOptions {
+        OutboxOptions {
+            wait: self.wait(period_ns),
+            cpus: self.cpus.resolve(control_cpus),
+        }
+    }
+
     /// Checks the window (at most [`Self::MAX_SPIN_US`]).
     pub fn validate(&self) -> Result<(), String> {
         if self.spin_us > Self::MAX_SPIN_US {
@@ -178,7 +295,7 @@ impl PublisherSettings {
 
 /// Starts the publisher thread for `publishers` (indexed by [`Frame::topic`]), parked between
 /// frames ([`OutboxWait::Park`]). `on_sent` runs on the publisher thread after each put with
-/// the frame and the UNIX time of the put, ns. The thread drains the ring and exits once
+/// the frame and when it went out ([`Sent`]). The thread drains the ring and exits once
 /// `stop` is raised.
 pub fn spawn_outbox<F>(
     name: &str,
@@ -188,28 +305,30 @@ pub fn spawn_outbox<F>(
     on_sent: F,
 ) -> std::io::Result<(OutboxSender, JoinHandle<()>)>
 where
-    F: FnMut(&Frame, u64) + Send + 'static,
+    F: FnMut(&Frame, &Sent) + Send + 'static,
 {
-    spawn_outbox_with(name, publishers, capacity, stop, OutboxWait::Park, on_sent)
+    let options = OutboxOptions::default();
+    spawn_outbox_with(name, publishers, capacity, stop, options, on_sent)
 }
 
-/// [`spawn_outbox`] with a wait strategy.
+/// [`spawn_outbox`] with a wait strategy and CPU placement. A pinning the OS refuses is logged
+/// (`tracing::warn!`) and the thread runs unpinned.
 pub fn spawn_outbox_with<F>(
     name: &str,
     publishers: Vec<Publisher<'static>>,
     capacity: usize,
     stop: StopFlag,
-    wait: OutboxWait,
+    options: OutboxOptions,
     on_sent: F,
 ) -> std::io::Result<(OutboxSender, JoinHandle<()>)>
 where
-    F: FnMut(&Frame, u64) + Send + 'static,
+    F: FnMut(&Frame, &Sent) + Send + 'static,
 {
     spawn_sink(
         name,
         capacity,
         stop,
-        wait,
+        options,
         move |frame: &Frame| match publishers.get(usize::from(frame.topic)) {
             Some(publisher) => publisher.put(frame.payload()).wait().is_ok(),
             None => false,
@@ -223,30 +342,46 @@ fn spawn_sink<P, F>(
     name: &str,
     capacity: usize,
     stop: StopFlag,
-    wait: OutboxWait,
+    options: OutboxOptions,
     mut put: P,
     mut on_sent: F,
 ) -> std::io::Result<(OutboxSender, JoinHandle<()>)>
 where
     P: FnMut(&Frame) -> bool + Send + 'static,
-    F: FnMut(&Frame, u64) + Send + 'static,
+    F: FnMut(&Frame, &Sent) + Send + 'static,
 {
     let (tx, rx): (RingSender<Frame>, RingReceiver<Frame>) =
         ring(capacity.max(1)).map_err(|e| std::io::Error::other(e.to_string()))?;
     let counters = Arc::new(OutboxCounters::default());
     let thread_counters = Arc::clone(&counters);
     let mut rx = rx;
+    let OutboxOptions { wait, cpus } = options;
+    let thread_name = name.to_owned();
     let handle = thread::Builder::new()
         .name(name.to_owned())
         .spawn(move || {
+            if !cpus.is_empty() {
+                if let Err(e) = crate::rt::pin_to_cpus(&cpus) {
+                    tracing::warn!(
+                        "{thread_name}: not pinned to CPUs {cpus:?}, running unpinned: {e}"
+                    );
+                }
+            }
             // Publishes everything queued; returns the `queued_ns` of the last frame popped.
             let mut drain = |rx: &mut RingReceiver<Frame>| -> Option<u64> {
                 let mut last = None;
                 while let Some(frame) = rx.pop() {
                     last = Some(frame.queued_ns);
+                    let picked_ns = crate::rt::monotonic_ns();
                     if put(&frame) {
+                        let done_ns = crate::rt::monotonic_ns();
                         thread_counters.sent.fetch_add(1, Ordering::Relaxed);
-                        on_sent(&frame, crate::recorder::unix_time_ns());
+                        let sent = Sent {
+                            unix_ns: crate::recorder::unix_time_ns(),
+                            picked_ns,
+                            done_ns,
+                        };
+                        on_sent(&frame, &sent);
                     } else {
                         thread_counters.put_errors.fetch_add(1, Ordering::Relaxed);
                     }
@@ -349,6 +484,10 @@ mod tests {
     /// Pushes `n` frames (pausing now and then so both the window and the park paths run),
     /// stops, and checks that every frame came out once, in order, and the thread exited.
     fn delivers_all_in_order(wait: OutboxWait, n: u64) {
+        delivers_all_in_order_on(wait, Vec::new(), n);
+    }
+
+    fn delivers_all_in_order_on(wait: OutboxWait, cpus: Vec<usize>, n: u64) {
         let got = Arc::new(Mutex::new(Vec::new()));
         let sink = Arc::clone(&got);
         let sent_seqs = Arc::new(Mutex::new(Vec::new()));
@@ -358,7 +497,7 @@ mod tests {
             "test-pub",
             4096,
             stop.clone(),
-            wait,
+            OutboxOptions { wait, cpus },
             move |f: &Frame| {
                 sink.lock().unwrap().push(f.seq);
                 true
@@ -414,8 +553,15 @@ mod tests {
             spin_us: 5_000,
             period_ns: 1_000_000_000,
         };
-        let (mut tx, handle) =
-            spawn_sink("test-pub", 8, stop.clone(), wait, |_| true, |_, _| {}).unwrap();
+        let (mut tx, handle) = spawn_sink(
+            "test-pub",
+            8,
+            stop.clone(),
+            OutboxOptions { wait, cpus: vec![] },
+            |_| true,
+            |_, _| {},
+        )
+        .unwrap();
         assert!(tx.send(0, &heartbeat(1)));
         thread::sleep(Duration::from_millis(20));
         stop.stop();
@@ -426,7 +572,88 @@ mod tests {
     #[test]
     fn settings_map_to_waits() {
         assert_eq!(PublisherSettings::default().wait(1), OutboxWait::Park);
-        assert!(PublisherSettings { spin_us: 200 }.validate().is_ok());
-        assert!(PublisherSettings { spin_us: 10_001 }.validate().is_err());
+        let spin = |spin_us| PublisherSettings {
+            spin_us,
+            ..PublisherSettings::default()
+        };
+        assert!(spin(200).validate().is_ok());
+        assert!(spin(10_001).validate().is_err());
+        let o = spin(0).options(1_000_000, &[1]);
+        assert_eq!((o.wait, o.cpus), (OutboxWait::Park, vec![1]));
+    }
+
+    #[test]
+    fn cpus_parse_from_toml_and_round_trip() {
+        #[derive(Deserialize, Serialize)]
+        struct C {
+            publisher: PublisherSettings,
+        }
+        let parse = |t: &str| toml::from_str::<C>(t).map(|c| c.publisher.cpus);
+        assert_eq!(parse("[publisher]").unwrap(), PublisherCpus::Control);
+        assert_eq!(
+            parse("[publisher]\ncpus = \"control\"").unwrap(),
+            PublisherCpus::Control
+        );
+        assert_eq!(
+            parse("[publisher]\ncpus = \"inherit\"").unwrap(),
+            PublisherCpus::Inherit
+        );
+        assert_eq!(
+            parse("[publisher]\ncpus = [0, 1]").unwrap(),
+            PublisherCpus::List(vec![0, 1])
+        );
+        let err = parse("[publisher]\ncpus = \"same\"")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("\"control\", \"inherit\" or a list"), "{err}");
+        assert!(parse("[publisher]\ncpus = [-1]").is_err());
+        assert!(parse("[publisher]\ncpus = 1").is_err());
+        for cpus in [
+            PublisherCpus::Control,
+            PublisherCpus::Inherit,
+            PublisherCpus::List(vec![1]),
+        ] {
+            let text = toml::to_string(&C {
+                publisher: PublisherSettings {
+                    spin_us: 0,
+                    cpus: cpus.clone(),
+                },
+            })
+            .unwrap();
+            assert_eq!(parse(&text).unwrap(), cpus, "{text}");
+        }
+    }
+
+    #[test]
+    fn pinned_publisher_runs_on_its_cpu() {
+        let allowed = crate::rt::current_cpus().unwrap();
+        let cpu = *allowed.last().unwrap();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&seen);
+        let stop = StopFlag::new();
+        let options = OutboxOptions {
+            wait: OutboxWait::Park,
+            cpus: vec![cpu],
+        };
+        let put = move |_: &Frame| {
+            sink.lock()
+                .unwrap()
+                .push(crate::rt::current_cpus().unwrap());
+            true
+        };
+        let (mut tx, handle) =
+            spawn_sink("test-pub", 8, stop.clone(), options, put, |_, _| {}).unwrap();
+        assert!(tx.send(0, &heartbeat(1)));
+        thread::sleep(Duration::from_millis(20));
+        stop.stop();
+        handle.thread().unpark();
+        handle.join().unwrap();
+        assert_eq!(*seen.lock().unwrap(), vec![vec![cpu]]);
+    }
+
+    #[test]
+    fn refused_pinning_still_delivers() {
+        // A CPU index beyond the cpuset capacity is refused; the thread runs unpinned.
+        delivers_all_in_order_on(OutboxWait::Park, vec![usize::MAX], 50);
     }
 }

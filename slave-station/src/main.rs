@@ -74,7 +74,7 @@ struct Cli {
     #[arg(long, value_name = "FILE.json")]
     summary: Option<PathBuf>,
     /// Write per-setpoint latency samples here on exit (CSV: setpoint seq, tick wait,
-    /// processing, publish hand-over, ns), for `teleop-bench`.
+    /// processing, publish hand-over and its wake-up and put parts, ns), for `teleop-bench`.
     #[arg(long, value_name = "FILE.csv")]
     latency_samples: Option<PathBuf>,
     #[command(flatten)]
@@ -300,7 +300,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     };
     let handover = Arc::new(Mutex::new((
         LatencyHistogram::new(),
-        Vec::<(u64, u64)>::with_capacity(sample_capacity),
+        Vec::<HandoverSample>::with_capacity(sample_capacity),
     )));
     let pub_handover = Arc::clone(&handover);
     let (mut outbox, outbox_thread) = spawn_outbox_with(
@@ -309,15 +309,21 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         1024,
         stop.clone(),
         // One state every `state_decimation` periods: the spin window's clock.
-        config
-            .publisher
-            .wait(1_000_000_000 / u64::from(config.rate_hz) * u64::from(config.state_decimation)),
-        move |frame, _| {
-            let ns = monotonic_ns().saturating_sub(frame.queued_ns);
+        config.publisher.options(
+            1_000_000_000 / u64::from(config.rate_hz) * u64::from(config.state_decimation),
+            &config.rt.cpus,
+        ),
+        move |frame, sent| {
+            let ns = sent.done_ns.saturating_sub(frame.queued_ns);
             if let Ok(mut h) = pub_handover.lock() {
                 h.0.record_ns(ns);
                 if h.1.len() < h.1.capacity() {
-                    h.1.push((frame.seq, ns));
+                    h.1.push(HandoverSample {
+                        state_seq: frame.seq,
+                        total_ns: ns,
+                        wake_ns: sent.picked_ns.saturating_sub(frame.queued_ns),
+                        put_ns: sent.done_ns.saturating_sub(sent.picked_ns),
+                    });
                 }
             }
         },
@@ -579,21 +585,36 @@ struct SlaveSample {
     state_seq: u64,
 }
 
+/// One published state, for `--latency-samples`: queued by the control thread -> `put`
+/// returned (`total_ns`), split into the wait for the publisher thread (`wake_ns`: push,
+/// wake-up) and the `put` itself (`put_ns`).
+#[derive(Clone, Copy)]
+struct HandoverSample {
+    state_seq: u64,
+    total_ns: u64,
+    wake_ns: u64,
+    put_ns: u64,
+}
+
 /// Room for every sample of a run of `duration` s (10 min when unbounded), capped at 4 M.
 fn sample_capacity(duration: Option<f64>, rate_hz: u32) -> usize {
     let secs = duration.unwrap_or(600.0).clamp(0.0, 3600.0) + 2.0;
     ((secs * f64::from(rate_hz)) as usize).min(1 << 22)
 }
 
-/// CSV `setpoint_seq,tick_wait_ns,processing_ns,handover_ns` (hand-over empty when unknown).
+/// CSV `setpoint_seq,tick_wait_ns,processing_ns,handover_ns,handover_wake_ns,handover_put_ns`
+/// (the hand-over fields empty when unknown).
 fn write_latency_samples(
     path: &std::path::Path,
     samples: &[SlaveSample],
-    handover: &[(u64, u64)],
+    handover: &[HandoverSample],
 ) -> std::io::Result<()> {
-    let by_state: std::collections::HashMap<u64, u64> = handover.iter().copied().collect();
-    let mut text = String::with_capacity(samples.len() * 32 + 64);
-    text.push_str("setpoint_seq,tick_wait_ns,processing_ns,handover_ns\n");
+    let by_state: std::collections::HashMap<u64, &HandoverSample> =
+        handover.iter().map(|h| (h.state_seq, h)).collect();
+    let mut text = String::with_capacity(samples.len() * 48 + 96);
+    text.push_str(
+        "setpoint_seq,tick_wait_ns,processing_ns,handover_ns,handover_wake_ns,handover_put_ns\n",
+    );
     for s in samples {
         let _ = write!(
             text,
@@ -601,7 +622,9 @@ fn write_latency_samples(
             s.setpoint_seq, s.tick_wait_ns, s.processing_ns
         );
         if let Some(h) = by_state.get(&s.state_seq) {
-            let _ = write!(text, "{h}");
+            let _ = write!(text, "{},{},{}", h.total_ns, h.wake_ns, h.put_ns);
+        } else {
+            text.push_str(",,");
         }
         text.push('\n');
     }
