@@ -113,6 +113,13 @@ pub struct NetArgs {
     /// Disable multicast scouting (the default; accepted for symmetry with zenoh's examples).
     #[arg(long, overrides_with = "multicast_scouting")]
     pub no_multicast_scouting: bool,
+    /// Use zenoh's LowLatency unicast transport: a `put` writes to the link from the calling
+    /// thread instead of handing the message to zenoh's transmission thread (one thread wake-up
+    /// less per message). Sets `transport/unicast/lowlatency: true` and, as zenoh requires,
+    /// `transport/unicast/qos/enabled: false` (so message priorities are not kept apart).
+    /// Zenoh uses it only when both ends of a link ask for it, otherwise the default transport.
+    #[arg(long)]
+    pub low_latency: bool,
     /// Any other zenoh config change as `KEY:VALUE` (VALUE in JSON5), e.g.
     /// `--cfg 'transport/unicast/lowlatency:true'` (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
@@ -165,6 +172,10 @@ impl NetArgs {
             "scouting/multicast/enabled",
             (self.multicast_scouting && !self.no_multicast_scouting).to_string(),
         )?;
+        if self.low_latency {
+            insert(&mut config, "transport/unicast/lowlatency", "true".into())?;
+            insert(&mut config, "transport/unicast/qos/enabled", "false".into())?;
+        }
         for kv in &self.cfg {
             let (key, value) = kv
                 .split_once(':')
@@ -209,6 +220,26 @@ mod tests {
             .get_json("scouting/multicast/enabled")
             .unwrap();
         assert_eq!(v, "true");
+    }
+
+    #[test]
+    fn low_latency_sets_both_keys_and_cfg_still_overrides() {
+        let get = |a: &NetArgs, k: &str| a.zenoh_config().unwrap().get_json(k).unwrap();
+        let plain = NetArgs::default();
+        assert_eq!(get(&plain, "transport/unicast/lowlatency"), "false");
+        assert_eq!(get(&plain, "transport/unicast/qos/enabled"), "true");
+        let ll = NetArgs {
+            low_latency: true,
+            ..NetArgs::default()
+        };
+        assert_eq!(get(&ll, "transport/unicast/lowlatency"), "true");
+        assert_eq!(get(&ll, "transport/unicast/qos/enabled"), "false");
+        let overridden = NetArgs {
+            low_latency: true,
+            cfg: vec!["transport/unicast/lowlatency:false".into()],
+            ..NetArgs::default()
+        };
+        assert_eq!(get(&overridden, "transport/unicast/lowlatency"), "false");
     }
 
     #[test]
