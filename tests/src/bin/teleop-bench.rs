@@ -96,12 +96,76 @@ struct RunArgs {
     /// configs the bench writes); 0 = park, the stations' default.
     #[arg(long, default_value_t = 0)]
     publisher_spin_us: u32,
+    /// Station configurations measured side by side in every run, comma-separated:
+    /// `default` (no real-time settings: control and publisher threads unpinned), `pinned`
+    /// (each station's control thread pinned to its own CPU, `[rt] cpus`, its publisher thread
+    /// with it: the `[publisher] cpus = "control"` default), `pinned-apart` (the control
+    /// threads pinned as in `pinned`, the publisher threads not: `cpus = "inherit"`), `shared`
+    /// (both stations' control and publisher threads on the slave's CPU).
+    #[arg(long, value_delimiter = ',', default_value = "default,pinned")]
+    variants: Vec<Variant>,
+    /// Every session of the run, bare and stations alike, uses zenoh's LowLatency transport
+    /// (the stations' `--low-latency`).
+    #[arg(long)]
+    low_latency: bool,
+    /// A zenoh config change `KEY:VALUE` for every session of the run, bare and stations
+    /// alike (repeatable).
+    #[arg(long, value_name = "KEY:VALUE")]
+    cfg: Vec<String>,
+}
+
+/// A station configuration the bench measures (see `--variants`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Variant {
+    /// Defaults: nothing pinned.
+    Default,
+    /// Control thread pinned to one CPU per station, publisher thread on the same CPU.
+    Pinned,
+    /// Control thread pinned, publisher thread unpinned.
+    PinnedApart,
+    /// Both stations' control and publisher threads pinned to one and the same CPU.
+    Shared,
+}
+
+impl Variant {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Default => "default",
+            Self::Pinned => "pinned",
+            Self::PinnedApart => "pinned-apart",
+            Self::Shared => "shared",
+        }
+    }
+
+    /// The TOML appended to a station's config: `cpu` is that station's control CPU.
+    fn toml(self, cpu: usize, spin_us: u32) -> String {
+        let mut publisher = Vec::new();
+        if spin_us > 0 {
+            publisher.push(format!("spin_us = {spin_us}"));
+        }
+        if self == Self::PinnedApart {
+            publisher.push("cpus = \"inherit\"".to_owned());
+        }
+        let mut t = String::new();
+        if self != Self::Default {
+            t.push_str(&format!("\n[rt]\ncpus = [{cpu}]\n"));
+        }
+        if !publisher.is_empty() {
+            t.push_str(&format!("\n[publisher]\n{}\n", publisher.join("\n")));
+        }
+        t
+    }
 }
 
 #[derive(Debug, Args)]
 struct PingArgs {
     #[arg(long)]
     connect: String,
+    #[arg(long)]
+    low_latency: bool,
+    #[arg(long)]
+    cfg: Vec<String>,
     #[arg(long)]
     key: String,
     #[arg(long)]
@@ -118,10 +182,17 @@ struct PongArgs {
     #[arg(long)]
     listen: String,
     #[arg(long)]
+    low_latency: bool,
+    #[arg(long)]
+    cfg: Vec<String>,
+    #[arg(long)]
     key: String,
     /// Longest lifetime, s (the parent stops it with SIGTERM before).
     #[arg(long)]
     duration: f64,
+    /// Write the percentiles of its `put` durations here (JSON) at exit.
+    #[arg(long)]
+    put_out: PathBuf,
 }
 
 fn main() -> Result<()> {
@@ -217,6 +288,8 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 async fn ping(a: PingArgs) -> Result<()> {
     let net = NetArgs {
         connect: vec![a.connect.clone()],
+        low_latency: a.low_latency,
+        cfg: a.cfg.clone(),
         ..NetArgs::default()
     };
     let session = net.open().await?;
@@ -316,6 +389,8 @@ async fn pong(a: PongArgs) -> Result<()> {
     stop_on_signals(stop.clone())?;
     let net = NetArgs {
         listen: vec![a.listen.clone()],
+        low_latency: a.low_latency,
+        cfg: a.cfg.clone(),
         ..NetArgs::default()
     };
     let session = net.open().await?;
@@ -328,6 +403,9 @@ async fn pong(a: PongArgs) -> Result<()> {
         .map_err(zerr)?;
     let state_seq = AtomicU64::new(0);
     let template = sample_state();
+    // How long the answering put takes (the counterpart of the slave's put).
+    let put_time = Arc::new(Mutex::new(LatencyHistogram::new()));
+    let cb_put_time = Arc::clone(&put_time);
     let _sub = session
         .declare_subscriber(format!("{}/ping", a.key))
         .callback(move |sample| {
@@ -338,7 +416,12 @@ async fn pong(a: PongArgs) -> Result<()> {
                 st.last_applied_setpoint_seq = sp.seq;
                 let mut buf = [0u8; MAX_MESSAGE_LEN];
                 if let Ok(n) = encode(&Message::SlaveState(st), &mut buf) {
-                    let _ = publisher.put(&buf[..n]).wait();
+                    let before = monotonic_ns();
+                    if publisher.put(&buf[..n]).wait().is_ok() {
+                        if let Ok(mut h) = cb_put_time.lock() {
+                            h.record_ns(monotonic_ns().saturating_sub(before));
+                        }
+                    }
                 }
             }
         })
@@ -349,7 +432,8 @@ async fn pong(a: PongArgs) -> Result<()> {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let _ = session.close().await;
-    Ok(())
+    let put = put_time.lock().map(|h| h.percentiles()).unwrap_or_default();
+    write_json(&a.put_out, &put).with_context(|| format!("writing {}", a.put_out.display()))
 }
 
 // ---------------------------------------------------------------- orchestration
@@ -404,41 +488,65 @@ fn read_csv(path: &Path) -> Result<Vec<Vec<Option<u64>>>> {
         .collect())
 }
 
-/// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up.
-fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentiles)> {
+/// `args` followed by `--low-latency` if asked and a `--cfg KEY:VALUE` pair per `--cfg` of the
+/// run.
+fn with_cfg(a: &RunArgs, mut args: Vec<String>) -> Vec<String> {
+    if a.low_latency {
+        args.push("--low-latency".into());
+    }
+    for c in &a.cfg {
+        args.push("--cfg".into());
+        args.push(c.clone());
+    }
+    args
+}
+
+/// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up, and the put
+/// durations of ping and pong.
+fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentiles, Percentiles)> {
     let port = free_port()?;
     let key = format!("bench/{}_{tag}", std::process::id());
     let total = a.warmup + a.duration;
     let mut pong = Reaped(start_self(
         &format!("pong-{tag}"),
-        &[
-            "pong".into(),
-            "--listen".into(),
-            format!("tcp/127.0.0.1:{port}"),
-            "--key".into(),
-            key.clone(),
-            "--duration".into(),
-            (total + 20.0).to_string(),
-        ],
+        &with_cfg(
+            a,
+            vec![
+                "pong".into(),
+                "--listen".into(),
+                format!("tcp/127.0.0.1:{port}"),
+                "--key".into(),
+                key.clone(),
+                "--duration".into(),
+                (total + 20.0).to_string(),
+                "--put-out".into(),
+                dir.join(format!("pong-{tag}.put.json"))
+                    .display()
+                    .to_string(),
+            ],
+        ),
         dir,
     )?);
     std::thread::sleep(Duration::from_millis(300));
     let out = dir.join(format!("bare-{tag}.csv"));
     let mut ping = Reaped(start_self(
         &format!("ping-{tag}"),
-        &[
-            "ping".into(),
-            "--connect".into(),
-            format!("tcp/127.0.0.1:{port}"),
-            "--key".into(),
-            key,
-            "--duration".into(),
-            total.to_string(),
-            "--rate-hz".into(),
-            a.rate_hz.to_string(),
-            "--out".into(),
-            out.display().to_string(),
-        ],
+        &with_cfg(
+            a,
+            vec![
+                "ping".into(),
+                "--connect".into(),
+                format!("tcp/127.0.0.1:{port}"),
+                "--key".into(),
+                key,
+                "--duration".into(),
+                total.to_string(),
+                "--rate-hz".into(),
+                a.rate_hz.to_string(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+        ),
         dir,
     )?);
     wait_child(
@@ -453,6 +561,7 @@ fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentil
     let _ = wait_child(&mut pong.0, Duration::from_secs(10), "teleop-bench pong");
     let first = (a.warmup * f64::from(a.rate_hz)) as u64;
     let put = pct(&read_json(&out.with_extension("put.json"))?);
+    let pong_put = pct(&read_json(&dir.join(format!("pong-{tag}.put.json")))?);
     let samples = read_csv(&out)?
         .into_iter()
         .filter_map(
@@ -462,7 +571,7 @@ fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentil
             },
         )
         .collect();
-    Ok((samples, put))
+    Ok((samples, put, pong_put))
 }
 
 struct StationData {
@@ -470,6 +579,8 @@ struct StationData {
     rtt: HashMap<u64, u64>,
     /// seq -> (tick wait, processing, hand-over if known), ns (slave).
     slave: HashMap<u64, (u64, u64, Option<u64>)>,
+    /// The slave's hand-over split: (wake-up: queued -> picked up, put), ns.
+    slave_handover_parts: Vec<(u64, u64)>,
     first_seq: u64,
     master: serde_json::Value,
     slave_summary: serde_json::Value,
@@ -478,20 +589,34 @@ struct StationData {
     wall_s: f64,
 }
 
-fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
+/// The CPUs the pinned variants put the master's and the slave's control threads on: the
+/// first two this process may use (the same one if it may use only one).
+fn station_cpus() -> (usize, usize) {
+    let cpus = station_runtime::rt::current_cpus().unwrap_or_default();
+    let first = cpus.first().copied().unwrap_or(0);
+    (first, cpus.get(1).copied().unwrap_or(first))
+}
+
+fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationData> {
     let port = free_port()?;
-    // The spin window is appended only when asked for, so the default run is unchanged.
-    let publisher = if a.publisher_spin_us > 0 {
-        format!("\n[publisher]\nspin_us = {}\n", a.publisher_spin_us)
-    } else {
-        String::new()
-    };
+    // Nothing is appended for `default` without a spin window, so that run is unchanged.
+    let (mut master_cpu, slave_cpu) = station_cpus();
+    if variant == Variant::Shared {
+        master_cpu = slave_cpu;
+    }
     let cfg = write_file(
         dir,
         "slave.toml",
-        &format!("{SLAVE_NEAR_START_TOML}{publisher}"),
+        &format!(
+            "{SLAVE_NEAR_START_TOML}{}",
+            variant.toml(slave_cpu, a.publisher_spin_us)
+        ),
     )?;
-    let master_cfg = write_file(dir, "master.toml", &publisher)?;
+    let master_cfg = write_file(
+        dir,
+        "master.toml",
+        &variant.toml(master_cpu, a.publisher_spin_us),
+    )?;
     // ~0.3-1 s of alignment before ENABLED, then `duration` s.
     let master_s = a.duration + 1.5;
     let slave_s = master_s + 1.0;
@@ -515,6 +640,7 @@ fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
     .iter()
     .map(|s| (*s).to_owned())
     .collect();
+    let slave_args = with_cfg(a, slave_args);
     let slave_started = std::time::Instant::now();
     let mut slave = Station::start("slave-station", "slave", &slave_args, dir)?;
     std::thread::sleep(Duration::from_millis(300));
@@ -537,6 +663,7 @@ fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
     .iter()
     .map(|s| (*s).to_owned())
     .collect();
+    let master_args = with_cfg(a, master_args);
     let mut master = Station::start("master-station", "master", &master_args, dir)?;
     let limit = Duration::from_secs_f64(slave_s + 30.0);
     if !master.wait(limit)? {
@@ -563,17 +690,22 @@ fn station_phase(a: &RunArgs, dir: &Path) -> Result<StationData> {
         }
     }
     let mut slave_map = HashMap::new();
+    let mut parts = Vec::new();
     for r in read_csv(&dir.join("slave-samples.csv"))? {
         let g = |i: usize| r.get(i).copied().flatten();
         if let (Some(seq), Some(w), Some(pr)) = (g(0), g(1), g(2)) {
             if seq >= first_seq {
                 slave_map.insert(seq, (w, pr, g(3)));
+                if let (Some(wake), Some(put)) = (g(4), g(5)) {
+                    parts.push((wake, put));
+                }
             }
         }
     }
     Ok(StationData {
         rtt,
         slave: slave_map,
+        slave_handover_parts: parts,
         first_seq,
         master: ms,
         slave_summary: ss,
@@ -595,6 +727,8 @@ fn hist<I: IntoIterator<Item = u64>>(ns: I) -> (Percentiles, u64) {
 /// Everything measured in one run (microseconds unless named otherwise).
 #[derive(Debug, Clone, Serialize)]
 struct RunResult {
+    /// Which station configuration.
+    variant: Variant,
     bare_rtt_us: Percentiles,
     bare_samples: u64,
     bare_a_p50_us: f64,
@@ -610,6 +744,10 @@ struct RunResult {
     slave_processing_us: Percentiles,
     /// Slave: state queued by the control thread -> its put returned.
     slave_handover_us: Percentiles,
+    /// Its first part: queued -> picked up by the publisher thread (push, unpark, wake-up).
+    slave_handover_wake_us: Percentiles,
+    /// Its second part: the `put`.
+    slave_handover_put_us: Percentiles,
     /// Round trip minus tick wait, processing and hand-over: the two network legs plus the
     /// receive paths, comparable to the bare round trip.
     residual_us: Percentiles,
@@ -624,6 +762,8 @@ struct RunResult {
     master_setpoint_handover_us: Percentiles,
     /// Bare ping: duration of one `put`, p50 (mean of phases A and B).
     bare_put_p50_us: f64,
+    /// Bare pong: duration of its answering `put`, p50 (mean of phases A and B).
+    bare_pong_put_p50_us: f64,
     /// The summaries' own figures over the whole run (alignment included).
     summary_master_rtt_us: Percentiles,
     summary_slave_tick_wait_us: Percentiles,
@@ -662,20 +802,58 @@ fn load_avg() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
-    let load = load_avg();
+/// One run: bare A, every variant's station phase (each in its own directory), bare B; one
+/// result per variant, all against the same pooled bare figures.
+fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<Vec<RunResult>> {
     eprintln!("run {i}: bare ping-pong A ({} s)", a.duration);
-    let (bare_a, put_a) = bare_phase(a, dir, "a")?;
-    eprintln!("run {i}: stations ({} s in ENABLED)", a.duration);
-    let cpu_before = children_cpu_s();
-    let st = station_phase(a, dir)?;
-    // Both stations' CPU time (user + system, reaped children of this process) over their
-    // wall time: ~0.15 s of the phase is spent before the master starts.
-    let station_cpu_s = children_cpu_s() - cpu_before;
+    let (bare_a, put_a, pong_put_a) = bare_phase(a, dir, "a")?;
+    let mut phases = Vec::new();
+    for &variant in &a.variants {
+        eprintln!(
+            "run {i}: stations, {} ({} s in ENABLED)",
+            variant.name(),
+            a.duration
+        );
+        let vdir = dir.join(variant.name());
+        std::fs::create_dir_all(&vdir)?;
+        let phase_load = load_avg();
+        let cpu_before = children_cpu_s();
+        let st = station_phase(a, &vdir, variant)
+            .with_context(|| format!("stations, variant {}", variant.name()))?;
+        // Both stations' CPU time (user + system, reaped children of this process) over their
+        // wall time: ~0.15 s of the phase is spent before the master starts.
+        let station_cpu_s = children_cpu_s() - cpu_before;
+        phases.push((variant, st, station_cpu_s, phase_load));
+    }
     eprintln!("run {i}: bare ping-pong B ({} s)", a.duration);
-    let (bare_b, put_b) = bare_phase(a, dir, "b")?;
+    let (bare_b, put_b, pong_put_b) = bare_phase(a, dir, "b")?;
+    let bare = Bare {
+        a: bare_a,
+        b: bare_b,
+        put_p50_us: (put_a.p50 + put_b.p50) / 2.0,
+        pong_put_p50_us: (pong_put_a.p50 + pong_put_b.p50) / 2.0,
+    };
+    Ok(phases
+        .into_iter()
+        .map(|(variant, st, cpu_s, phase_load)| {
+            let mut r = result(&bare, &st, cpu_s, variant);
+            r.load_avg_1m = phase_load;
+            r
+        })
+        .collect())
+}
 
-    let (bare_rtt_us, bare_samples) = hist(bare_a.iter().chain(&bare_b).copied());
+/// The bare ping-pong of one run: phases A and B, round trips in ns.
+struct Bare {
+    a: Vec<u64>,
+    b: Vec<u64>,
+    put_p50_us: f64,
+    pong_put_p50_us: f64,
+}
+
+fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -> RunResult {
+    let (bare_a, bare_b) = (&bare.a, &bare.b);
+    let (bare_rtt_us, bare_samples) = hist(bare_a.iter().chain(bare_b.iter()).copied());
     let (station_rtt_us, station_samples) = hist(st.rtt.values().copied());
     let (tick_wait_us, _) = hist(st.slave.values().map(|s| s.0));
     let mut diffs = Vec::with_capacity(st.rtt.len());
@@ -699,7 +877,8 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
     let ml = &st.master["loop"];
     let sl = &st.slave_summary["loop"];
     let u = |v: &serde_json::Value| v.as_u64().unwrap_or(0);
-    Ok(RunResult {
+    RunResult {
+        variant,
         bare_rtt_us,
         bare_samples,
         bare_a_p50_us: hist(bare_a.iter().copied()).0.p50,
@@ -714,6 +893,8 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
         negative_differences: negative,
         slave_processing_us,
         slave_handover_us,
+        slave_handover_wake_us: hist(st.slave_handover_parts.iter().map(|p| p.0)).0,
+        slave_handover_put_us: hist(st.slave_handover_parts.iter().map(|p| p.1)).0,
         residual_us,
         master_lateness_us: pct(&ml["lateness_us"]),
         master_overruns: u(&ml["overruns"]),
@@ -722,16 +903,18 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<RunResult> {
         slave_overruns: u(&sl["overruns"]),
         slave_cycles: u(&sl["cycles"]),
         master_setpoint_handover_us: pct(&st.master["setpoint_publish_handover_us"]),
-        bare_put_p50_us: (put_a.p50 + put_b.p50) / 2.0,
+        bare_put_p50_us: bare.put_p50_us,
+        bare_pong_put_p50_us: bare.pong_put_p50_us,
         summary_master_rtt_us: pct(&st.master["link"]["latency_us"]),
         summary_slave_tick_wait_us: pct(&st.slave_summary["setpoint_tick_wait_us"]),
         enabled_s: st.enabled_s,
         first_seq: st.first_seq,
         master_seq_gaps: u(&st.master["link"]["seq_gaps"]),
         slave_seq_gaps: u(&st.slave_summary["link"]["seq_gaps"]),
-        load_avg_1m: load,
+        // Set by the caller: the load when this variant's phase began.
+        load_avg_1m: f64::NAN,
         station_cpu_pct: 100.0 * station_cpu_s / st.wall_s,
-    })
+    }
 }
 
 /// One table row: name, unit, a value per run, and the target if any (`<=`).
@@ -791,6 +974,16 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
             None,
         ),
         (
+            "    of which wake-up p50 (us)",
+            |r| r.slave_handover_wake_us.p50,
+            None,
+        ),
+        (
+            "    of which put() p50 (us)",
+            |r| r.slave_handover_put_us.p50,
+            None,
+        ),
+        (
             "  residual (network legs) p50 (us)",
             |r| r.residual_us.p50,
             None,
@@ -798,6 +991,11 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
         (
             "  bare put() duration p50 (us)",
             |r| r.bare_put_p50_us,
+            None,
+        ),
+        (
+            "  bare pong put() duration p50 (us)",
+            |r| r.bare_pong_put_p50_us,
             None,
         ),
         (
@@ -834,7 +1032,11 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
         ("slave lateness max (us)", |r| r.slave_lateness_us.max, None),
         ("slave overruns", |r| r.slave_overruns as f64, None),
         ("matched samples", |r| r.matched_samples as f64, None),
-        ("load average (1 min) at start", |r| r.load_avg_1m, None),
+        (
+            "load average (1 min) before the phase",
+            |r| r.load_avg_1m,
+            None,
+        ),
         (
             "stations CPU, both (% of one core)",
             |r| r.station_cpu_pct,
@@ -876,24 +1078,90 @@ fn fmt(x: f64) -> String {
     }
 }
 
-fn markdown(a: &RunArgs, runs: &[RunResult], rows: &[Metric]) -> String {
+/// The headline rows of the side-by-side table of variants.
+const COMPARED: [&str; 13] = [
+    "(RTT - wait) p50 - bare p50 (us)",
+    "(RTT - wait) p50 / bare p50",
+    "  slave pub hand-over p50 (us)",
+    "  slave pub hand-over p99 (us)",
+    "    of which wake-up p50 (us)",
+    "    of which put() p50 (us)",
+    "  bare put() duration p50 (us)",
+    "  bare pong put() duration p50 (us)",
+    "  master pub hand-over p50 (us, not in RTT)",
+    "master lateness p50 (us)",
+    "master lateness p99 (us)",
+    "slave lateness p50 (us)",
+    "slave lateness p99 (us)",
+];
+
+fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) -> String {
     let (sp, st) = payload_sizes();
+    let runs = by_variant.first().map_or(0, |v| v.1.len());
+    let (master_cpu, slave_cpu) = station_cpus();
     let mut md = String::new();
     md.push_str(&format!(
-        "teleop-bench: {} run(s), {} s per phase at {} Hz; payloads {sp} B setpoint / {st} B \
-         slave state; {} cores; stations' publisher spin_us = {}\n\n",
-        runs.len(),
+        "teleop-bench: {runs} run(s), {} s per phase at {} Hz; payloads {sp} B setpoint / {st} B \
+         slave state; {} cores; stations' publisher spin_us = {}; pinned variants: master on \
+         CPU {master_cpu}, slave on CPU {slave_cpu}; zenoh transport: {}; zenoh config changes: {}\n\n",
         a.duration,
         a.rate_hz,
         std::thread::available_parallelism().map_or(0, usize::from),
-        a.publisher_spin_us
+        a.publisher_spin_us,
+        if a.low_latency {
+            "LowLatency (--low-latency)"
+        } else {
+            "default"
+        },
+        if a.cfg.is_empty() {
+            "none".to_owned()
+        } else {
+            a.cfg.join(", ")
+        }
     ));
+    if by_variant.len() > 1 {
+        md.push_str("Side by side (medians over the runs; every variant against the same bare runs):\n\n| metric |");
+        for (v, _, _) in by_variant {
+            md.push_str(&format!(" {} |", v.name()));
+        }
+        md.push_str(" target |\n|---|");
+        for _ in by_variant {
+            md.push_str("---:|");
+        }
+        md.push_str("---:|\n");
+        for name in COMPARED {
+            md.push_str(&format!("| {} |", name.trim()));
+            let mut target = String::new();
+            for (_, _, rows) in by_variant {
+                let m = rows.iter().find(|m| m.name == name);
+                md.push_str(&format!(
+                    " {} |",
+                    m.map_or("-".into(), |m| fmt(median(&m.values)))
+                ));
+                if let Some(t) = m.and_then(|m| m.target) {
+                    target = format!("<= {}", fmt(t));
+                }
+            }
+            md.push_str(&format!(" {target} |\n"));
+        }
+        md.push('\n');
+    }
+    for (v, _, rows) in by_variant {
+        md.push_str(&format!("Variant `{}`:\n\n", v.name()));
+        md.push_str(&variant_table(runs, rows));
+        md.push('\n');
+    }
+    md
+}
+
+fn variant_table(runs: usize, rows: &[Metric]) -> String {
+    let mut md = String::new();
     md.push_str("| metric |");
-    for i in 1..=runs.len() {
+    for i in 1..=runs {
         md.push_str(&format!(" run {i} |"));
     }
     md.push_str(" median | spread (min..max) | target | met |\n|---|");
-    for _ in runs {
+    for _ in 0..runs {
         md.push_str("---:|");
     }
     md.push_str("---:|---:|---:|:---:|\n");
@@ -923,6 +1191,25 @@ fn markdown(a: &RunArgs, runs: &[RunResult], rows: &[Metric]) -> String {
     md
 }
 
+/// One variant's runs, medians and targets as JSON.
+fn variant_json(runs: &[RunResult], rows: &[Metric]) -> serde_json::Value {
+    let medians: serde_json::Map<String, serde_json::Value> = rows
+        .iter()
+        .map(|m| (m.name.trim().to_owned(), median(&m.values).into()))
+        .collect();
+    let targets: Vec<serde_json::Value> = rows
+        .iter()
+        .filter_map(|m| {
+            m.target.map(|t| {
+                let med = median(&m.values);
+                serde_json::json!({"metric": m.name.trim(), "target_max": t,
+                    "median": med, "met": med <= t, "per_run": m.values})
+            })
+        })
+        .collect();
+    serde_json::json!({"runs": runs, "median": medians, "targets": targets})
+}
+
 fn run(a: &RunArgs) -> Result<()> {
     if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 600.0) {
         bail!("--duration must be in (0, 600] s, got {}", a.duration);
@@ -933,52 +1220,62 @@ fn run(a: &RunArgs) -> Result<()> {
     if a.runs == 0 || a.runs > 20 {
         bail!("--runs must be in 1..=20, got {}", a.runs);
     }
+    if a.variants.is_empty() {
+        bail!("--variants must name at least one of default, pinned, pinned-apart");
+    }
+    let mut seen = Vec::new();
+    for v in &a.variants {
+        if seen.contains(v) {
+            bail!("--variants names {} twice", v.name());
+        }
+        seen.push(*v);
+    }
     for b in ["master-station", "slave-station"] {
         eprintln!("using {}", integration_tests::bin(b)?.display());
     }
     let tmp = tempfile::tempdir()?;
     let base = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
-    let mut runs = Vec::new();
+    let mut by_variant: Vec<(Variant, Vec<RunResult>, Vec<Metric>)> = a
+        .variants
+        .iter()
+        .map(|&v| (v, Vec::new(), Vec::new()))
+        .collect();
     for i in 1..=a.runs {
         let dir = base.join(format!("run{i}"));
         std::fs::create_dir_all(&dir)?;
-        let r =
+        let results =
             one_run(a, &dir, i).with_context(|| format!("run {i} (files in {})", dir.display()))?;
-        runs.push(r);
+        for (slot, r) in by_variant.iter_mut().zip(results) {
+            slot.1.push(r);
+        }
     }
-    let rows = metrics(&runs);
-    let md = markdown(a, &runs, &rows);
+    for slot in &mut by_variant {
+        slot.2 = metrics(&slot.1);
+    }
+    let md = markdown(a, &by_variant);
     print!("{md}");
     if let Some(out) = &a.out {
         if let Some(parent) = out.parent() {
             std::fs::create_dir_all(parent)?;
         }
         let (sp, st) = payload_sizes();
-        let medians: serde_json::Map<String, serde_json::Value> = rows
+        let variants: serde_json::Map<String, serde_json::Value> = by_variant
             .iter()
-            .map(|m| (m.name.trim().to_owned(), median(&m.values).into()))
+            .map(|(v, runs, rows)| (v.name().to_owned(), variant_json(runs, rows)))
             .collect();
-        let targets: Vec<serde_json::Value> = rows
-            .iter()
-            .filter_map(|m| {
-                m.target.map(|t| {
-                    let med = median(&m.values);
-                    serde_json::json!({"metric": m.name.trim(), "target_max": t,
-                        "median": med, "met": med <= t, "per_run": m.values})
-                })
-            })
-            .collect();
+        let (master_cpu, slave_cpu) = station_cpus();
         let json = serde_json::json!({
             "duration_s": a.duration,
             "rate_hz": a.rate_hz,
             "warmup_s": a.warmup,
             "publisher_spin_us": a.publisher_spin_us,
+            "pinned_cpus": {"master": master_cpu, "slave": slave_cpu},
+            "zenoh_low_latency": a.low_latency,
+            "zenoh_cfg": a.cfg,
             "payload_bytes": {"setpoint": sp, "slave_state": st},
             "qos": {"congestion_control": "drop", "priority": "real_time", "express": true,
                     "reliability": "default (reliable)"},
-            "runs": runs,
-            "median": medians,
-            "targets": targets,
+            "variants": variants,
         });
         write_json(out, &json).with_context(|| format!("writing {}", out.display()))?;
         let md_path = out.with_extension("md");
