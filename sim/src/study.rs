@@ -2,7 +2,7 @@
 //! Fig. 7/8 trajectory study, each a deterministic function of its parameters.
 
 use control::nalgebra::{Matrix2, SVector, Vector2};
-use control::plant::{JointState, rk4_step};
+use control::plant::{JointState, StepEvents, rk4_step};
 use control::spd;
 use control::{MasterController, MasterGains, NullSpaceMode, PlanarRobot, Registration, paper};
 use serde::{Deserialize, Serialize};
@@ -217,6 +217,35 @@ fn check_params(p: &StudyParams) -> Result<(), StudyError> {
     Ok(())
 }
 
+/// One RK4 step of `master` under `ctl`, against the slave ellipsoid `slave_me`, with the
+/// hand force `hand(tau_off, q, qd)` (task frame, N) acting inside every stage. A failure is
+/// reported at time `t_s`.
+fn step_master<const N: usize>(
+    master: &PlanarRobot<N>,
+    ctl: &MasterController<N>,
+    slave_me: &Matrix2<f64>,
+    state: &JointState<N>,
+    dt: f64,
+    t_s: f64,
+    mut hand: impl FnMut(f64, &SVector<f64, N>, &SVector<f64, N>) -> Vector2<f64>,
+) -> Result<(JointState<N>, StepEvents), StudyError> {
+    let mut fail = None;
+    rk4_step(master, state, dt, |tau_off, q, qd| {
+        let f_h = hand(tau_off, q, qd);
+        match ctl.compute(q, qd, Some(slave_me)) {
+            Ok(o) => master.forward_dynamics(q, qd, &o.tau, &f_h),
+            Err(e) => {
+                fail = Some(e);
+                None
+            }
+        }
+    })
+    .map_err(|source| match fail {
+        Some(c) => StudyError::Control { t_s, source: c },
+        None => StudyError::Plant { t_s, source },
+    })
+}
+
 /// Fig. 5: end-effectors fixed at the point the master reaches from `q0`, the null-space
 /// controller alone (`F_h = 0`, friction compensated so the impedance loop keeps the
 /// end-effector still), TMI mode.
@@ -268,20 +297,15 @@ pub fn fig5(params: &StudyParams, q0: [f64; 4]) -> Result<Fig5Result, StudyError
     let mut final_speed: f64 = 0.0;
     for k in 0..steps {
         let t = k as f64 * params.dt_s;
-        let mut fail = None;
-        let (next, _) = rk4_step(&master, &state, params.dt_s, |_, q, qd| {
-            match ctl.compute(q, qd, Some(&slave_me)) {
-                Ok(out) => master.forward_dynamics(q, qd, &out.tau, &Vector2::zeros()),
-                Err(e) => {
-                    fail = Some(e);
-                    None
-                }
-            }
-        })
-        .map_err(|source| match fail {
-            Some(c) => StudyError::Control { t_s: t, source: c },
-            None => StudyError::Plant { t_s: t, source },
-        })?;
+        let (next, _) = step_master(
+            &master,
+            &ctl,
+            &slave_me,
+            &state,
+            params.dt_s,
+            t,
+            |_, _, _| Vector2::zeros(),
+        )?;
         state = next;
         drift = drift.max((master.forward(&state.q) - ee0).norm());
         if (k + 1) % sample_every == 0 {
@@ -549,29 +573,11 @@ pub fn run_trajectory<const N: usize>(
     for k in 0..settle_steps {
         let t = k as f64 * dt;
         let slave_me = slave.ellipsoid(&theta, kp).me;
-        let mut fail = None;
-        let (next, _) = rk4_step(master, &state, dt, |_, q, qd| {
+        let t_s = t - params.settle_s;
+        let (next, _) = step_master(master, &ctl, &slave_me, &state, dt, t_s, |_, q, qd| {
             let kin = master.kinematics(q);
             let xd = kin.jacobian * qd;
-            let f_h =
-                (hold - kin.ee) * params.operator.kp_n_per_m - xd * params.operator.kd_ns_per_m;
-            match ctl.compute(q, qd, Some(&slave_me)) {
-                Ok(o) => master.forward_dynamics(q, qd, &o.tau, &f_h),
-                Err(e) => {
-                    fail = Some(e);
-                    None
-                }
-            }
-        })
-        .map_err(|source| match fail {
-            Some(c) => StudyError::Control {
-                t_s: t - params.settle_s,
-                source: c,
-            },
-            None => StudyError::Plant {
-                t_s: t - params.settle_s,
-                source,
-            },
+            (hold - kin.ee) * params.operator.kp_n_per_m - xd * params.operator.kd_ns_per_m
         })?;
         state = next;
         if let Ok(th) =
@@ -654,30 +660,20 @@ pub fn run_trajectory<const N: usize>(
         let mut frictions = [0.0; 4];
         let mut dampings = [0.0; 4];
         let mut stage = 0usize;
-        let mut fail = None;
-        let (next, events) = rk4_step(master, &state, dt, |tau_off, q, qd| {
-            let kin = master.kinematics(q);
-            let xd = kin.jacobian * qd;
-            let f_h = operator.force(t + tau_off, &kin.ee, &xd);
-            if stage < 4 {
-                powers[stage] = f_h.dot(&xd);
-                frictions[stage] = qd.dot(&master.friction_torque(qd));
-                dampings[stage] = xd.x * xd.x * params.gains.damping_ns_per_m[0]
-                    + xd.y * xd.y * params.gains.damping_ns_per_m[1];
-            }
-            stage += 1;
-            match ctl.compute(q, qd, Some(&slave_me)) {
-                Ok(o) => master.forward_dynamics(q, qd, &o.tau, &f_h),
-                Err(e) => {
-                    fail = Some(e);
-                    None
+        let (next, events) =
+            step_master(master, &ctl, &slave_me, &state, dt, t, |tau_off, q, qd| {
+                let kin = master.kinematics(q);
+                let xd = kin.jacobian * qd;
+                let f_h = operator.force(t + tau_off, &kin.ee, &xd);
+                if stage < 4 {
+                    powers[stage] = f_h.dot(&xd);
+                    frictions[stage] = qd.dot(&master.friction_torque(qd));
+                    dampings[stage] = xd.x * xd.x * params.gains.damping_ns_per_m[0]
+                        + xd.y * xd.y * params.gains.damping_ns_per_m[1];
                 }
-            }
-        })
-        .map_err(|source| match fail {
-            Some(c) => StudyError::Control { t_s: t, source: c },
-            None => StudyError::Plant { t_s: t, source },
-        })?;
+                stage += 1;
+                f_h
+            })?;
         let rk = |v: &[f64; 4]| dt / 6.0 * (v[0] + 2.0 * v[1] + 2.0 * v[2] + v[3]);
         effort += rk(&powers);
         friction_j += rk(&frictions);
