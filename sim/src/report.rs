@@ -166,6 +166,18 @@ fn pct(a: f64, b: f64) -> f64 {
     100.0 * (a - b) / b
 }
 
+/// The verdict of a comparison: `reproduced`, else `partly reproduced`, else `not reproduced`.
+fn verdict(reproduced: bool, partly: bool) -> String {
+    if reproduced {
+        "reproduced"
+    } else if partly {
+        "partly reproduced"
+    } else {
+        "not reproduced"
+    }
+    .into()
+}
+
 fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Vec<Comparison> {
     let s = &tr.scenarios;
     let mut rows = Vec::new();
@@ -175,14 +187,7 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
         quantity: "teleoperation-ME area increase by the null-space controller".into(),
         paper: "+18.1 %".into(),
         ours: format!("{inc:+.1} %"),
-        verdict: if inc > 0.0 && (inc - 18.1).abs() <= 5.0 {
-            "reproduced"
-        } else if inc > 0.0 {
-            "partly reproduced"
-        } else {
-            "not reproduced"
-        }
-        .into(),
+        verdict: verdict(inc > 0.0 && (inc - 18.1).abs() <= 5.0, inc > 0.0),
     });
     rows.push(Comparison {
         figure: "Fig. 6".into(),
@@ -194,12 +199,7 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
             ws.rehab_area_m2,
             pct(ws.redundant_master_area_m2, ws.rehab_area_m2)
         ),
-        verdict: if ws.redundant_master_area_m2 > ws.rehab_area_m2 {
-            "reproduced"
-        } else {
-            "not reproduced"
-        }
-        .into(),
+        verdict: verdict(ws.redundant_master_area_m2 > ws.rehab_area_m2, false),
     });
     let y_vs_t = pct(s.yoshikawa.mean_teleop_area, s.tmi.mean_teleop_area);
     rows.push(Comparison {
@@ -210,14 +210,7 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
             "{y_vs_t:+.1} % ({:.4} vs {:.4})",
             s.yoshikawa.mean_teleop_area, s.tmi.mean_teleop_area
         ),
-        verdict: if y_vs_t < 0.0 && (y_vs_t + 15.3).abs() <= 5.0 {
-            "reproduced"
-        } else if y_vs_t < 0.0 {
-            "partly reproduced"
-        } else {
-            "not reproduced"
-        }
-        .into(),
+        verdict: verdict(y_vs_t < 0.0 && (y_vs_t + 15.3).abs() <= 5.0, y_vs_t < 0.0),
     });
     let nu_ok = s.tmi.mean_nu < s.yoshikawa.mean_nu && s.tmi.mean_nu < s.rehab.mean_nu;
     rows.push(Comparison {
@@ -228,12 +221,7 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
             "mean nu: tmi {:.4}, yoshikawa {:.4}, rehab {:.4}",
             s.tmi.mean_nu, s.yoshikawa.mean_nu, s.rehab.mean_nu
         ),
-        verdict: if nu_ok {
-            "reproduced"
-        } else {
-            "not reproduced"
-        }
-        .into(),
+        verdict: verdict(nu_ok, false),
     });
     let mut order: Vec<&ScenarioResult> = s.all().to_vec();
     order.sort_by(|a, b| a.effort_j.total_cmp(&b.effort_j));
@@ -254,14 +242,7 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
             order[1].effort_j * 1e3,
             order[2].effort_j * 1e3
         ),
-        verdict: if paper_order {
-            "reproduced"
-        } else if tmi_lowest {
-            "partly reproduced"
-        } else {
-            "not reproduced"
-        }
-        .into(),
+        verdict: verdict(paper_order, tmi_lowest),
     });
     let growing = tr
         .effort_gap_j
@@ -282,14 +263,7 @@ fn compare(fig5: &Fig5Result, tr: &TrajectoryStudy, ws: &WorkspaceSummary) -> Ve
             last[1] * 1e3,
             last[2] * 1e3
         ),
-        verdict: if growing && last[1] > 0.0 && last[2] > 0.0 {
-            "reproduced"
-        } else if growing {
-            "partly reproduced"
-        } else {
-            "not reproduced"
-        }
-        .into(),
+        verdict: verdict(growing && last[1] > 0.0 && last[2] > 0.0, growing),
     });
     rows
 }
@@ -419,6 +393,16 @@ pub fn sensitivity_study(
     Ok(rows)
 }
 
+/// Writes the header row of a Markdown table with these columns, and its separator row.
+fn table_head(md: &mut String, columns: &[&str]) {
+    let _ = writeln!(
+        md,
+        "| {} |\n|{}",
+        columns.join(" | "),
+        "---|".repeat(columns.len())
+    );
+}
+
 fn opt(v: Option<f64>, unit: &str) -> String {
     v.map_or_else(|| "not completed".to_string(), |v| format!("{v:.2}{unit}"))
 }
@@ -439,10 +423,7 @@ pub fn markdown(r: &PaperReport) -> String {
         r.generator
     );
     let _ = writeln!(md, "## Side by side with the paper\n");
-    let _ = writeln!(
-        md,
-        "| figure | quantity | paper | ours | verdict |\n|---|---|---|---|---|"
-    );
+    table_head(&mut md, &["figure", "quantity", "paper", "ours", "verdict"]);
     for c in &r.comparison {
         let _ = writeln!(
             md,
@@ -513,10 +494,18 @@ pub fn markdown(r: &PaperReport) -> String {
         p.operator.kp_n_per_m,
         p.operator.kd_ns_per_m
     );
-    let _ = writeln!(
-        md,
-        "| scenario | mean teleop. ME area | mean master ME area | mean nu | effort W (mJ) | completion (s) | \
-         tracking error mean / max (mm) | limit events |\n|---|---|---|---|---|---|---|---|"
+    table_head(
+        &mut md,
+        &[
+            "scenario",
+            "mean teleop. ME area",
+            "mean master ME area",
+            "mean nu",
+            "effort W (mJ)",
+            "completion (s)",
+            "tracking error mean / max (mm)",
+            "limit events",
+        ],
     );
     for run in s.all() {
         let _ = writeln!(
@@ -533,10 +522,8 @@ pub fn markdown(r: &PaperReport) -> String {
             run.joint_limit_violations
         );
     }
-    let _ = writeln!(
-        md,
-        "\nEffort gap to the TMI run over time (mJ):\n\n| t (s) | yoshikawa - tmi | rehab - tmi |\n|---|---|---|"
-    );
+    let _ = writeln!(md, "\nEffort gap to the TMI run over time (mJ):\n");
+    table_head(&mut md, &["t (s)", "yoshikawa - tmi", "rehab - tmi"]);
     for g in &r.trajectory.effort_gap_j {
         let _ = writeln!(
             md,
@@ -601,9 +588,16 @@ pub fn markdown(r: &PaperReport) -> String {
             md,
             "## Sensitivity to the parameters the paper does not give\n"
         );
-        let _ = writeln!(
-            md,
-            "| k_p | alpha x | settle (s) | Fig. 5 area change | Fig. 7 yoshikawa vs tmi | effort tmi / yoshikawa / rehab (mJ) |\n|---|---|---|---|---|---|"
+        table_head(
+            &mut md,
+            &[
+                "k_p",
+                "alpha x",
+                "settle (s)",
+                "Fig. 5 area change",
+                "Fig. 7 yoshikawa vs tmi",
+                "effort tmi / yoshikawa / rehab (mJ)",
+            ],
         );
         for row in &r.sensitivity {
             let _ = writeln!(
