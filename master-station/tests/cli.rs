@@ -2,62 +2,26 @@
 //! errors. (Having an integration test here also makes `cargo test` build the binary, which
 //! the station integration tests in `tests/` run.)
 
-use std::process::Command;
+use cli_checks::Station;
 
-fn run(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_master-station"))
-        .args(args)
-        .output()
-        .expect("master-station runs")
-}
+const MASTER: Station = Station::new(env!("CARGO_BIN_EXE_master-station"));
 
 #[test]
 fn help_lists_the_station_and_zenoh_flags() {
-    let o = run(&["--help"]);
-    assert!(o.status.success());
-    let text = String::from_utf8_lossy(&o.stdout);
-    for flag in [
-        "--controller",
-        "--mode",
-        "--connect",
-        "--listen",
-        "--rig",
-        "--record",
-        "--summary",
-        "--duration",
-    ] {
-        assert!(text.contains(flag), "--help lacks {flag}");
-    }
+    MASTER.assert_help_lists(&["--controller"]);
 }
 
 #[test]
 fn default_config_prints_and_loads_back() {
-    let o = run(&["--print-default-config"]);
-    assert!(o.status.success());
-    let dir = std::env::temp_dir().join(format!("master-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let file = dir.join("master.toml");
-    std::fs::write(&file, &o.stdout).expect("write");
-    let file_s = file.to_str().expect("utf-8");
-    let again = run(&["--station-config", file_s, "--print-default-config"]);
-    assert!(
-        again.status.success(),
-        "{}",
-        String::from_utf8_lossy(&again.stderr)
-    );
-    let typo = String::from_utf8_lossy(&o.stdout).replacen("rate_hz", "rate_hzz", 1);
-    std::fs::write(&file, typo).expect("write");
-    let bad = run(&["--station-config", file_s, "--duration", "0.1"]);
-    assert!(!bad.status.success());
-    assert!(!String::from_utf8_lossy(&bad.stderr).contains("panicked"));
+    MASTER.assert_default_config_loads_and_typos_fail();
 }
 
 #[test]
 fn zenoh_mode_and_controller_are_separate_flags() {
-    let o = run(&["--controller", "nonsense"]);
+    let o = MASTER.run(&["--controller", "nonsense"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("tmi"));
-    let o = run(&["--mode", "nonsense"]);
+    let o = MASTER.run(&["--mode", "nonsense"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("peer"));
 }
@@ -65,10 +29,8 @@ fn zenoh_mode_and_controller_are_separate_flags() {
 #[test]
 fn unreachable_slave_endpoint_is_reported_and_nothing_engages() {
     // Nothing listens on port 1 of the loopback: the master must stay disengaged and say why.
-    let dir = std::env::temp_dir().join(format!("master-unreachable-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let summary = dir.join("summary.json");
-    let o = run(&[
+    let summary = MASTER.temp_dir("unreachable").join("summary.json");
+    let o = MASTER.run(&[
         "--connect",
         "tcp/127.0.0.1:1",
         "--duration",
