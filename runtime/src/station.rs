@@ -1,6 +1,7 @@
-//! Pieces both station binaries share outside the control thread: receive counters with the
-//! rejection categories, the `link` and summary objects, a one-line-per-burst logger, tracing
-//! set-up and the signal-driven stop.
+//! Pieces both station binaries share outside the control thread: the configuration checks
+//! both station configs make ([`ConfigError`]), receive counters with the rejection
+//! categories, the `link` and summary objects, a one-line-per-burst logger, tracing set-up and
+//! the signal-driven stop.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -9,8 +10,10 @@ use std::time::{Duration, Instant};
 use protocol::DecodeError;
 use serde::{Deserialize, Serialize};
 
+use crate::outbox::PublisherSettings;
 use crate::rt::StopFlag;
 use crate::stats::Percentiles;
+use crate::teleop::TeleopConfig;
 
 /// Why a received payload was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -117,6 +120,48 @@ pub fn validate_rig_and_rate(rig: &str, rate_hz: u32) -> Result<(), ConfigError>
         });
     }
     Ok(())
+}
+
+/// The other checks every station configuration shares (after [`validate_rig_and_rate`] and
+/// its own): RK4 substeps in 1..=100, a watchdog budget of more than two control periods at
+/// `rate_hz` (see [`watchdog_timeout_s`]), and the `[publisher]` and `[teleop]` sections.
+pub fn validate_shared_settings(
+    rate_hz: u32,
+    watchdog_budget_ms: f64,
+    plant_substeps: u32,
+    publisher: &PublisherSettings,
+    teleop: &TeleopConfig,
+) -> Result<(), ConfigError> {
+    if plant_substeps == 0 || plant_substeps > 100 {
+        return Err(ConfigError {
+            field: "plant_substeps",
+            why: "must be 1..=100".into(),
+        });
+    }
+    let period_ms = 1e3 / f64::from(rate_hz);
+    if watchdog_budget_ms <= 2.0 * period_ms {
+        return Err(ConfigError {
+            field: "watchdog_budget_ms",
+            why: format!(
+                "{watchdog_budget_ms} ms is not more than two control periods ({period_ms} ms each)"
+            ),
+        });
+    }
+    publisher.validate().map_err(|why| ConfigError {
+        field: "publisher.spin_us",
+        why,
+    })?;
+    teleop.validate().map_err(|e| ConfigError {
+        field: "teleop",
+        why: e.to_string(),
+    })
+}
+
+/// Watchdog timeout, s, for a budget of `watchdog_budget_ms` at `rate_hz`: the budget minus
+/// two control periods, so that detection lands inside the budget.
+#[must_use]
+pub fn watchdog_timeout_s(watchdog_budget_ms: f64, rate_hz: u32) -> f64 {
+    watchdog_budget_ms * 1e-3 - 2.0 / f64::from(rate_hz)
 }
 
 /// Rejects messages that spent much longer on the way than the fastest recent ones, without
@@ -344,6 +389,46 @@ mod tests {
             assert!(!f.is_fresh(recv, sent(2_100)));
             assert!(f.is_fresh(recv + 1_000_000, sent(2_300)));
         }
+    }
+
+    #[test]
+    fn shared_settings_reject_bad_substeps_a_short_watchdog_and_bad_sections() {
+        let (publisher, teleop) = (PublisherSettings::default(), TeleopConfig::default());
+        let check = |rate_hz, budget_ms, substeps, p: &PublisherSettings, t: &TeleopConfig| {
+            validate_shared_settings(rate_hz, budget_ms, substeps, p, t).map_err(|e| e.field)
+        };
+        assert_eq!(check(1000, 20.0, 2, &publisher, &teleop), Ok(()));
+        assert_eq!(check(1000, 20.0, 100, &publisher, &teleop), Ok(()));
+        for substeps in [0, 101] {
+            let e = check(1000, 20.0, substeps, &publisher, &teleop);
+            assert_eq!(e, Err("plant_substeps"));
+        }
+        // Two periods at 1 kHz are 2 ms: the budget must be more than that.
+        let e = check(1000, 2.0, 2, &publisher, &teleop);
+        assert_eq!(e, Err("watchdog_budget_ms"));
+        assert_eq!(check(1000, 2.5, 2, &publisher, &teleop), Ok(()));
+        assert_eq!(
+            check(100, 20.0, 2, &publisher, &teleop),
+            Err("watchdog_budget_ms")
+        );
+        let spin = PublisherSettings {
+            spin_us: PublisherSettings::MAX_SPIN_US + 1,
+        };
+        assert_eq!(
+            check(1000, 20.0, 2, &spin, &teleop),
+            Err("publisher.spin_us")
+        );
+        let loose = TeleopConfig {
+            align_tolerance_m: f64::NAN,
+            ..TeleopConfig::default()
+        };
+        assert_eq!(check(1000, 20.0, 2, &publisher, &loose), Err("teleop"));
+    }
+
+    #[test]
+    fn watchdog_timeout_is_the_budget_minus_two_periods() {
+        assert!((watchdog_timeout_s(20.0, 1000) - 0.018).abs() < 1e-12);
+        assert!((watchdog_timeout_s(50.0, 100) - 0.030).abs() < 1e-12);
     }
 
     #[test]

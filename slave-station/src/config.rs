@@ -71,7 +71,9 @@ impl Default for SlaveConfig {
 }
 
 pub use station_runtime::station::ConfigError;
-use station_runtime::station::{positive, validate_rig_and_rate};
+use station_runtime::station::{
+    positive, validate_rig_and_rate, validate_shared_settings, watchdog_timeout_s,
+};
 
 impl SlaveConfig {
     /// Checks every value; the watchdog budget must exceed two control periods.
@@ -96,36 +98,19 @@ impl SlaveConfig {
                 why: "must be finite".into(),
             });
         }
-        if self.plant_substeps == 0 || self.plant_substeps > 100 {
-            return Err(ConfigError {
-                field: "plant_substeps",
-                why: "must be 1..=100".into(),
-            });
-        }
-        let period_ms = 1e3 / f64::from(self.rate_hz);
-        if self.watchdog_budget_ms <= 2.0 * period_ms {
-            return Err(ConfigError {
-                field: "watchdog_budget_ms",
-                why: format!(
-                    "{} ms is not more than two control periods ({period_ms} ms each)",
-                    self.watchdog_budget_ms
-                ),
-            });
-        }
-        self.publisher.validate().map_err(|why| ConfigError {
-            field: "publisher.spin_us",
-            why,
-        })?;
-        self.teleop.validate().map_err(|e| ConfigError {
-            field: "teleop",
-            why: e.to_string(),
-        })
+        validate_shared_settings(
+            self.rate_hz,
+            self.watchdog_budget_ms,
+            self.plant_substeps,
+            &self.publisher,
+            &self.teleop,
+        )
     }
 
     /// Watchdog timeout, s: the budget minus two control periods.
     #[must_use]
     pub fn watchdog_timeout_s(&self) -> f64 {
-        self.watchdog_budget_ms * 1e-3 - 2.0 / f64::from(self.rate_hz)
+        watchdog_timeout_s(self.watchdog_budget_ms, self.rate_hz)
     }
 }
 
