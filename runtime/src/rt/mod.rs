@@ -21,6 +21,7 @@
 //! assert_eq!(stats.rate_hz, 1_000);
 //! ```
 
+mod phase;
 mod settings;
 mod sys;
 
@@ -32,6 +33,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+pub use phase::{PhaseLock, PhaseLockError};
 pub use settings::{
     RtSetting, RtSettings, RtWarning, apply_rt_settings, current_cpus, lock_memory, pin_to_cpus,
     set_fifo_priority,
@@ -243,17 +245,31 @@ impl RtLoop {
     where
         F: FnMut(&Tick) -> ControlFlow<()>,
     {
+        self.run_phased(|tick, _| body(tick))
+    }
+
+    /// [`Self::run`] whose body may also move the schedule: a shift requested through
+    /// [`PhaseShift::request`] moves this and every later deadline by that many nanoseconds
+    /// (negative: earlier), at most a quarter period per tick, and never so early that the next
+    /// deadline is already past (a shift is not an overrun). Used to phase-lock a loop to the
+    /// arrival of its input ([`PhaseLock`]).
+    pub fn run_phased<F>(&mut self, mut body: F) -> LoopStats
+    where
+        F: FnMut(&Tick, &mut PhaseShift) -> ControlFlow<()>,
+    {
         self.lateness.reset();
         // The default 50 us timer slack would show up as lateness on every tick. Failing to
         // lower it only costs precision, so it is not an error.
         let _ = sys::set_timer_slack_ns(1);
         let period_s = 1.0 / f64::from(self.rate_hz);
-        let start = sys::now_ns();
+        let max_shift_ns = i64::try_from(self.offset_ns(1) / 4).unwrap_or(i64::MAX);
+        let mut start = sys::now_ns();
         let mut k: u64 = 0;
         let mut prev_k: Option<u64> = None;
         let mut cycles: u64 = 0;
         let mut overruns: u64 = 0;
         let mut missed: u64 = 0;
+        let mut shift = PhaseShift::default();
         loop {
             let deadline = start.saturating_add(self.offset_ns(k));
             sys::sleep_until_ns(deadline);
@@ -275,7 +291,8 @@ impl RtLoop {
             };
             cycles += 1;
             prev_k = Some(k);
-            if body(&tick).is_break() {
+            shift.requested_ns = 0;
+            if body(&tick, &mut shift).is_break() {
                 break;
             }
             let next = k.saturating_add(1);
@@ -287,6 +304,13 @@ impl RtLoop {
                 k = skip_to;
             } else {
                 k = next;
+                let requested = shift.requested_ns.clamp(-max_shift_ns, max_shift_ns);
+                // An earlier schedule may not put the next deadline in the past.
+                let next_deadline = start.saturating_add(self.offset_ns(next));
+                let earliest = -i64::try_from(next_deadline.saturating_sub(now)).unwrap_or(0);
+                let applied = requested.max(earliest);
+                start = start.saturating_add_signed(applied);
+                shift.total_ns = shift.total_ns.saturating_add(applied);
             }
         }
         LoopStats {
@@ -296,6 +320,27 @@ impl RtLoop {
             missed_deadlines: missed,
             lateness_us: self.lateness.percentiles(),
         }
+    }
+}
+
+/// A schedule shift the body of [`RtLoop::run_phased`] may request for the next deadlines.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PhaseShift {
+    requested_ns: i64,
+    total_ns: i64,
+}
+
+impl PhaseShift {
+    /// Moves the next and all later deadlines by `ns` (negative: earlier); the last request
+    /// of a tick wins. Clamped as [`RtLoop::run_phased`] says.
+    pub fn request(&mut self, ns: i64) {
+        self.requested_ns = ns;
+    }
+
+    /// Sum of the shifts applied so far, ns.
+    #[must_use]
+    pub const fn total_ns(&self) -> i64 {
+        self.total_ns
     }
 }
 
@@ -361,6 +406,44 @@ mod tests {
         // Under load some deadlines may be skipped, never more ticks than deadlines.
         assert!(stats.cycles >= 20 && stats.cycles <= 201, "{stats:?}");
         assert!(stats.lateness_us.max >= stats.lateness_us.p50);
+    }
+
+    #[test]
+    fn requested_shifts_move_the_deadlines_and_are_not_overruns() {
+        // 1 kHz; ticks 10..20 ask for +100 us each, ticks 30..40 for -100 us each (within the
+        // quarter-period clamp), tick 50 for -10 ms (clamped to -250 us). A real overrun (a
+        // stall of the test machine beyond a period) applies no shift by design, so the run is
+        // repeated until one has none.
+        let run = || {
+            let mut rt = RtLoop::new(1_000).unwrap();
+            let mut deadlines = Vec::new();
+            let stats = rt.run_phased(|t, shift| {
+                deadlines.push(t.deadline_ns);
+                match t.cycle {
+                    10..20 => shift.request(100_000),
+                    30..40 => shift.request(-100_000),
+                    50 => shift.request(-10_000_000),
+                    59 => return ControlFlow::Break(()),
+                    _ => {}
+                }
+                ControlFlow::Continue(())
+            });
+            (stats, deadlines)
+        };
+        let (stats, deadlines) = (0..5)
+            .map(|_| run())
+            .find(|(stats, _)| stats.overruns == 0)
+            .expect("five runs in a row overran");
+        assert_eq!(stats.cycles, 60);
+        let gap = |k: usize| deadlines[k + 1] as i64 - deadlines[k] as i64;
+        assert_eq!(gap(5), 1_000_000);
+        assert_eq!(gap(12), 1_100_000);
+        assert_eq!(gap(35), 900_000);
+        assert_eq!(gap(50), 750_000);
+        assert_eq!(gap(55), 1_000_000);
+        // Net: +1 ms - 1 ms - 0.25 ms over 59 periods.
+        let total = deadlines[59] as i64 - deadlines[0] as i64;
+        assert_eq!(total, 59_000_000 - 250_000);
     }
 
     #[test]
