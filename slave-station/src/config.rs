@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 use station_runtime::outbox::PublisherSettings;
-use station_runtime::rt::RtSettings;
+use station_runtime::rt::{PhaseLock, PhaseLockError, RtSettings};
 use station_runtime::teleop::TeleopConfig;
 
 /// Slave station configuration.
@@ -18,6 +18,11 @@ pub struct SlaveConfig {
     pub rate_hz: u32,
     /// Publish the slave state every this many control cycles (>= 1).
     pub state_decimation: u32,
+    /// Phase-lock the control loop to the setpoints' arrival: shift the ticks until a fresh
+    /// setpoint waits about this long for the tick that applies it, us (`0`: free-running, a
+    /// setpoint then waits anywhere in one period, on average half of it). Capped at a quarter
+    /// period (62.5 us at 4 kHz).
+    pub phase_lock_wait_us: f64,
     /// Record the internal state every this many control cycles (>= 1).
     pub record_decimation: u32,
     /// Heartbeat rate, Hz.
@@ -54,6 +59,7 @@ impl Default for SlaveConfig {
             rig: protocol::keys::DEFAULT_RIG.to_owned(),
             rate_hz: 1000,
             state_decimation: 1,
+            phase_lock_wait_us: 150.0,
             record_decimation: 1,
             heartbeat_hz: 10.0,
             watchdog_budget_ms: 20.0,
@@ -92,6 +98,18 @@ impl SlaveConfig {
         for v in self.pd_kp_nm_per_rad.iter().chain(&self.pd_kd_nms_per_rad) {
             positive("pd gains", *v)?;
         }
+        if !(self.phase_lock_wait_us.is_finite() && self.phase_lock_wait_us >= 0.0) {
+            return Err(ConfigError {
+                field: "phase_lock_wait_us",
+                why: format!("must be finite and >= 0, got {}", self.phase_lock_wait_us),
+            });
+        }
+        if let Err(e) = self.phase_lock() {
+            return Err(ConfigError {
+                field: "phase_lock_wait_us",
+                why: e.to_string(),
+            });
+        }
         if !self.initial_ee_m.iter().all(|v| v.is_finite()) {
             return Err(ConfigError {
                 field: "initial_ee_m",
@@ -107,6 +125,16 @@ impl SlaveConfig {
         )
     }
 
+    /// The phase lock of the control loop, `None` when `phase_lock_wait_us` is 0.
+    pub fn phase_lock(&self) -> Result<Option<PhaseLock>, PhaseLockError> {
+        if self.phase_lock_wait_us <= 0.0 || self.rate_hz == 0 {
+            return Ok(None);
+        }
+        let period_ns = 1_000_000_000 / u64::from(self.rate_hz);
+        let wait_ns = ((self.phase_lock_wait_us * 1e3) as u64).min(period_ns / 4);
+        PhaseLock::new(period_ns, wait_ns).map(Some)
+    }
+
     /// Watchdog timeout, s: the budget minus two control periods.
     #[must_use]
     pub fn watchdog_timeout_s(&self) -> f64 {
@@ -117,6 +145,34 @@ impl SlaveConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn phase_lock_is_on_by_default_and_checked() {
+        let d = SlaveConfig::default();
+        assert_eq!(d.phase_lock().unwrap().unwrap().target_wait_ns(), 150_000);
+        let off: SlaveConfig = toml::from_str("phase_lock_wait_us = 0").unwrap();
+        assert!(off.phase_lock().unwrap().is_none());
+        off.validate().unwrap();
+        for bad in [
+            "phase_lock_wait_us = -1",
+            "phase_lock_wait_us = nan",
+            "phase_lock_wait_us = inf",
+        ] {
+            let c: SlaveConfig = toml::from_str(bad).unwrap();
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.field, "phase_lock_wait_us", "{bad}: {e}");
+        }
+        // Capped at a quarter period: 250 us at 1 kHz, 62.5 us at 4 kHz.
+        let long: SlaveConfig = toml::from_str("phase_lock_wait_us = 600").unwrap();
+        long.validate().unwrap();
+        assert_eq!(
+            long.phase_lock().unwrap().unwrap().target_wait_ns(),
+            250_000
+        );
+        let fast: SlaveConfig = toml::from_str("rate_hz = 4000").unwrap();
+        fast.validate().unwrap();
+        assert_eq!(fast.phase_lock().unwrap().unwrap().target_wait_ns(), 62_500);
+    }
 
     #[test]
     fn default_round_trips_through_toml_and_validates() {

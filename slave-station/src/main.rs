@@ -366,6 +366,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let mut core = SlaveCore::new(&config).context("initialising the simulated slave")?;
     let rate_hz = config.rate_hz;
     let rt_settings = config.rt.clone();
+    let mut phase_lock = config.phase_lock().context("phase_lock_wait_us")?;
+    let phase_lock_wait_us = phase_lock.map(|l| l.target_wait_ns() as f64 * 1e-3);
     let duration = cli.duration;
     let decimation = u64::from(config.state_decimation);
     let rec_decimation = u64::from(config.record_decimation);
@@ -384,7 +386,9 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 tracing::warn!("real-time setting refused: {w}");
             }
             let mut rt = RtLoop::new(rate_hz)?.with_stop_flag(rt_stop);
-            let stats = rt.run(|tick| {
+            // Sum of the schedule shifts asked for by the phase lock, ns.
+            let mut phase_shift_ns: i64 = 0;
+            let stats = rt.run_phased(|tick, shift| {
                 if duration.is_some_and(|d| tick.t_s >= d) {
                     return std::ops::ControlFlow::Break(());
                 }
@@ -418,6 +422,11 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                         let read_ns = monotonic_ns();
                         let wait_ns = read_ns.saturating_sub(s.stamp_ns);
                         core.tick_wait.record_ns(wait_ns);
+                        if let Some(lock) = &mut phase_lock {
+                            let step = lock.update(wait_ns);
+                            shift.request(step);
+                            phase_shift_ns = phase_shift_ns.saturating_add(step);
+                        }
                         applied = Some((s.value.seq, read_ns, wait_ns));
                     }
                 }
@@ -457,14 +466,14 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 }
                 std::ops::ControlFlow::Continue(())
             });
-            Ok((stats, core, processing, samples))
+            Ok((stats, core, processing, samples, phase_shift_ns))
         })
         .context("spawning the control thread")?;
 
     let joined = tokio::task::spawn_blocking(move || rt_thread.join())
         .await
         .context("waiting for the control thread")?;
-    let (loop_stats, core, processing, samples) = match joined {
+    let (loop_stats, core, processing, samples, phase_shift_ns) = match joined {
         Ok(r) => r?,
         Err(_) => bail!("the control thread panicked"),
     };
@@ -506,6 +515,10 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         "loop": loop_stats,
         "link": link,
         "setpoint_tick_wait_us": core.tick_wait.percentiles(),
+        "phase_lock": {
+            "target_wait_us": phase_lock_wait_us,
+            "shift_requested_us": phase_shift_ns as f64 * 1e-3,
+        },
         "setpoint_processing_us": processing.percentiles(),
         "state_publish_handover_us": handover_us,
         "tracking_error_m": tracking,
