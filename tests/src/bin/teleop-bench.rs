@@ -101,8 +101,9 @@ struct RunArgs {
     /// (each station's control thread pinned to its own CPU, `[rt] cpus`, its publisher thread
     /// with it: the `[publisher] cpus = "control"` default), `pinned-apart` (the control
     /// threads pinned as in `pinned`, the publisher threads not: `cpus = "inherit"`), `shared`
-    /// (both stations' control and publisher threads on the slave's CPU).
-    #[arg(long, value_delimiter = ',', default_value = "default,pinned")]
+    /// (both stations' control and publisher threads on the slave's CPU), `unlocked` (the
+    /// defaults with the slave's loop free-running: `phase_lock_wait_us = 0`).
+    #[arg(long, value_delimiter = ',', default_value = "default,unlocked")]
     variants: Vec<Variant>,
     /// Every session of the run, bare and stations alike, uses zenoh's LowLatency transport
     /// (the stations' `--low-latency`).
@@ -126,6 +127,8 @@ enum Variant {
     PinnedApart,
     /// Both stations' control and publisher threads pinned to one and the same CPU.
     Shared,
+    /// Defaults, but the slave's loop free-running (`phase_lock_wait_us = 0`).
+    Unlocked,
 }
 
 impl Variant {
@@ -135,6 +138,7 @@ impl Variant {
             Self::Pinned => "pinned",
             Self::PinnedApart => "pinned-apart",
             Self::Shared => "shared",
+            Self::Unlocked => "unlocked",
         }
     }
 
@@ -148,7 +152,7 @@ impl Variant {
             publisher.push("cpus = \"inherit\"".to_owned());
         }
         let mut t = String::new();
-        if self != Self::Default {
+        if matches!(self, Self::Pinned | Self::PinnedApart | Self::Shared) {
             t.push_str(&format!("\n[rt]\ncpus = [{cpu}]\n"));
         }
         if !publisher.is_empty() {
@@ -604,11 +608,17 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
     if variant == Variant::Shared {
         master_cpu = slave_cpu;
     }
+    // Top-level keys before any table.
+    let unlocked = if variant == Variant::Unlocked {
+        "phase_lock_wait_us = 0\n"
+    } else {
+        ""
+    };
     let cfg = write_file(
         dir,
         "slave.toml",
         &format!(
-            "{SLAVE_NEAR_START_TOML}{}",
+            "{SLAVE_NEAR_START_TOML}{unlocked}{}",
             variant.toml(slave_cpu, a.publisher_spin_us)
         ),
     )?;
