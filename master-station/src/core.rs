@@ -1,6 +1,13 @@
 //! The master's control step, free of I/O: slave state in, master torques and the setpoint out.
 //! Generic over the master's joint count (4 for the redundant master, 2 for "rehab"). The
 //! control thread calls [`MasterCore::step`] once per tick; it never allocates.
+//!
+//! A slave that reports FAULT (in a fresh `SlaveState`) is the state machine's `peer_fault`:
+//! the master leaves ALIGNING/ENABLED/HOLD for FAULT (`peer_fault`), latched until a reset
+//! and the slave no longer reporting FAULT. One operator `ResetFault` reaches both stations at
+//! about the same time, so the master's newest slave state may still say FAULT when the reset
+//! arrives: a reset received in FAULT is therefore offered to the state machine on every tick
+//! for [`RESET_WINDOW_S`] (refused while the slave still reports FAULT), then dropped.
 
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{MasterController, MasterGains, NullSpaceMode, Registration, TorquePlant};
@@ -12,6 +19,10 @@ use station_runtime::teleop::{
 
 use crate::config::{Device, MasterConfig, Mode};
 use crate::operator::Operator;
+
+/// How long a `ResetFault` received in FAULT stays pending, waiting for the slave (which got
+/// the same command) to report that it left FAULT, s.
+pub const RESET_WINDOW_S: f64 = 0.25;
 
 /// What the control thread hands to [`MasterCore::step`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -81,6 +92,10 @@ pub struct MasterStep {
     pub link: LinkStatus,
     /// Device link status (always ok in simulation).
     pub device_link: LinkStatus,
+    /// The null-space law in use after this step.
+    pub null_space_mode: NullSpaceMode,
+    /// The (fresh) slave state reports FAULT.
+    pub peer_fault: bool,
 }
 
 /// Running statistics for the summary.
@@ -98,6 +113,10 @@ pub struct MasterStats {
     pub control_errors: u64,
     /// Mode-change commands that do not apply (rehab has no null space).
     pub ignored_mode_changes: u64,
+    /// Mode-change commands applied (including ones to the mode already in use).
+    pub mode_changes: u64,
+    /// Reset commands that expired while the slave still reported FAULT.
+    pub refused_resets: u64,
 }
 
 /// Everything the master's control thread owns.
@@ -114,6 +133,7 @@ pub struct MasterCore<const N: usize> {
     seq: u64,
     want_engaged: bool,
     clutch_pressed: bool,
+    reset_pending_until_s: Option<f64>,
     q: SVector<f64, N>,
     qd: SVector<f64, N>,
     /// Statistics.
@@ -186,6 +206,7 @@ impl<const N: usize> MasterCore<N> {
             seq: 0,
             want_engaged: config.auto_engage,
             clutch_pressed: false,
+            reset_pending_until_s: None,
             q: q0,
             qd: SVector::zeros(),
             stats: MasterStats::default(),
@@ -196,6 +217,12 @@ impl<const N: usize> MasterCore<N> {
     #[must_use]
     pub fn machine(&self) -> &TeleopMachine {
         &self.machine
+    }
+
+    /// The null-space law in use.
+    #[must_use]
+    pub fn null_space_mode(&self) -> NullSpaceMode {
+        self.controller.mode
     }
 
     /// Operator distance travelled along the path, m.
@@ -225,9 +252,13 @@ impl<const N: usize> MasterCore<N> {
                 (NullSpaceMode::Off, _) | (_, protocol::NullSpaceMode::Rehab) => {
                     self.stats.ignored_mode_changes += 1;
                 }
-                (_, protocol::NullSpaceMode::Tmi) => self.controller.mode = NullSpaceMode::Tmi,
+                (_, protocol::NullSpaceMode::Tmi) => {
+                    self.controller.mode = NullSpaceMode::Tmi;
+                    self.stats.mode_changes += 1;
+                }
                 (_, protocol::NullSpaceMode::Yoshikawa) => {
                     self.controller.mode = NullSpaceMode::Yoshikawa;
+                    self.stats.mode_changes += 1;
                 }
             }
         }
@@ -269,19 +300,32 @@ impl<const N: usize> MasterCore<N> {
         };
         let slave_fresh = input.slave.filter(|_| link.is_ok());
         let slave_enabled = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Enabled);
+        let peer_fault = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Fault);
+        // A reset is only kept pending if it arrived in FAULT (never armed for a later fault).
+        if input.fault_reset && self.machine.state() == TeleopState::Fault {
+            self.reset_pending_until_s = Some(t_s + RESET_WINDOW_S);
+        }
+        if self.reset_pending_until_s.is_some_and(|until| t_s > until) {
+            self.reset_pending_until_s = None;
+            self.stats.refused_resets += 1;
+        }
         let machine_input = TeleopInput {
             engage: self.want_engaged,
             disengage: !self.want_engaged,
-            fault_reset: input.fault_reset,
+            fault_reset: self.reset_pending_until_s.is_some(),
             clutch_pressed: self.clutch_pressed,
             link: machine_link,
             alignment_error_m: if slave_enabled { 0.0 } else { 1.0 },
             tracking_error_m: 0.0,
             limit_violation: false,
             non_finite,
+            peer_fault,
         };
         let mut transition = self.machine.step(t_s, &machine_input);
         let mut state = self.machine.state();
+        if state != TeleopState::Fault {
+            self.reset_pending_until_s = None;
+        }
 
         // Control law, with the slave ME only while it is fresh.
         let slave_me: Option<Matrix2<f64>> = slave_fresh.map(|s| {
@@ -339,7 +383,9 @@ impl<const N: usize> MasterCore<N> {
         let mut x_ref_task = self.registration.point_to_task(&ee);
         let mut f_h = Vector2::zeros();
         if let (Some(op), Some(plant)) = (self.operator.as_mut(), self.plant.as_mut()) {
-            let moving = state == TeleopState::Enabled && !self.clutch_pressed;
+            // The operator keeps moving the master while the clutch is pressed (that is what
+            // a clutch is for: reposition the master, the slave stays).
+            let moving = state == TeleopState::Enabled;
             let (x_ref, v_ref) = op.reference(moving, self.dt_s);
             x_ref_task = x_ref;
             let x_ref_m = self.registration.point_to_master(&x_ref);
@@ -388,6 +434,8 @@ impl<const N: usize> MasterCore<N> {
             slave_me_stale,
             link,
             device_link,
+            null_space_mode: self.controller.mode,
+            peer_fault,
         }
     }
 }
@@ -407,6 +455,153 @@ mod tests {
             state,
             ..SlaveState::default()
         }
+    }
+
+    fn core() -> MasterCore<4> {
+        let op = Operator::new(Path::w_path(), 60.0, 6.0, 0.02);
+        MasterCore::new(
+            &MasterConfig::default(),
+            control::paper::master(),
+            SVector::from(control::paper::MASTER_Q0),
+            Some(op),
+        )
+        .unwrap()
+    }
+
+    /// Steps `core` from tick `k0` for `n` ticks at 1 kHz with a fresh slave state in `slave`
+    /// every tick; `cmd` is applied on the first tick. Returns the last step.
+    fn run(
+        core: &mut MasterCore<4>,
+        k0: usize,
+        n: usize,
+        slave: protocol::TeleopState,
+        cmd: MasterInput,
+    ) -> MasterStep {
+        let mut out = None;
+        for k in k0..k0 + n {
+            let t = k as f64 * 1e-3;
+            let first = k == k0;
+            let input = MasterInput {
+                slave: Some(slave_state(slave)),
+                slave_is_new: true,
+                slave_arrival_s: t,
+                now_s: t,
+                fault_reset: first && cmd.fault_reset,
+                disengage: first && cmd.disengage,
+                set_mode: cmd.set_mode.filter(|_| first),
+                ..MasterInput::default()
+            };
+            out = Some(core.step(t, &input, 0));
+        }
+        out.unwrap()
+    }
+
+    #[test]
+    fn slave_fault_latches_peer_fault_until_reset_and_slave_cleared() {
+        use protocol::TeleopState as W;
+        let mut core = core();
+        let none = MasterInput::default();
+        let reset = MasterInput {
+            fault_reset: true,
+            ..MasterInput::default()
+        };
+        assert_eq!(
+            run(&mut core, 0, 200, W::Enabled, none).state,
+            TeleopState::Enabled
+        );
+        // The slave reports FAULT: the master faults on the same tick, with that reason.
+        let out = run(&mut core, 200, 1, W::Fault, none);
+        assert_eq!(out.state, TeleopState::Fault);
+        assert!(out.peer_fault);
+        let tr = out.transition.unwrap();
+        assert_eq!(
+            tr.reason,
+            station_runtime::teleop::TransitionReason::PeerFault
+        );
+        assert_eq!(tr.reason.as_str(), "peer_fault");
+        // The setpoint tells the slave the master is not engaged.
+        assert!(!out.setpoint.engaged);
+        // A reset while the slave keeps reporting FAULT is refused, also after its window.
+        let out = run(&mut core, 201, 400, W::Fault, reset);
+        assert_eq!(out.state, TeleopState::Fault);
+        assert_eq!(core.stats.refused_resets, 1);
+        // The slave leaves FAULT on its own (it got a reset): still latched without one here.
+        let out = run(&mut core, 601, 300, W::Disabled, none);
+        assert_eq!(out.state, TeleopState::Fault);
+        // The usual race: the reset arrives while the newest slave state still says FAULT and
+        // the slave clears 20 ms later: accepted within the window, back through DISABLED
+        // (auto-engage: straight on to ALIGNING).
+        run(&mut core, 901, 1, W::Fault, reset);
+        run(&mut core, 902, 19, W::Fault, none);
+        assert_eq!(core.machine().state(), TeleopState::Fault);
+        run(&mut core, 921, 5, W::Disabled, none);
+        let reasons: Vec<_> = core
+            .machine()
+            .log()
+            .iter()
+            .map(|t| (t.from.as_str(), t.to.as_str(), t.reason.as_str()))
+            .collect();
+        assert_eq!(
+            &reasons[reasons.len() - 3..],
+            [
+                ("enabled", "fault", "peer_fault"),
+                ("fault", "disabled", "fault_reset"),
+                ("disabled", "aligning", "operator_engage"),
+            ]
+        );
+        assert_eq!(
+            run(&mut core, 926, 100, W::Enabled, none).state,
+            TeleopState::Enabled
+        );
+        // A reset that arrived while not in FAULT is not kept for a later fault.
+        run(&mut core, 1026, 1, W::Enabled, reset);
+        let out = run(&mut core, 1027, 50, W::Fault, none);
+        assert_eq!(out.state, TeleopState::Fault);
+        let out = run(&mut core, 1077, 50, W::Disabled, none);
+        assert_eq!(out.state, TeleopState::Fault);
+    }
+
+    #[test]
+    fn disabled_master_ignores_a_faulted_slave() {
+        let mut core = core();
+        let off = MasterInput {
+            disengage: true,
+            ..MasterInput::default()
+        };
+        let out = run(&mut core, 0, 100, protocol::TeleopState::Fault, off);
+        assert_eq!(out.state, TeleopState::Disabled);
+        assert!(out.peer_fault);
+        assert!(core.machine().log().is_empty());
+    }
+
+    #[test]
+    fn mode_changes_apply_at_run_time() {
+        let mut core = core();
+        let set = |m| MasterInput {
+            set_mode: Some(m),
+            ..MasterInput::default()
+        };
+        let w = protocol::TeleopState::Enabled;
+        assert_eq!(
+            run(&mut core, 0, 10, w, MasterInput::default()).null_space_mode,
+            NullSpaceMode::Tmi
+        );
+        let out = run(
+            &mut core,
+            10,
+            10,
+            w,
+            set(protocol::NullSpaceMode::Yoshikawa),
+        );
+        assert_eq!(out.null_space_mode, NullSpaceMode::Yoshikawa);
+        let out = run(&mut core, 20, 10, w, set(protocol::NullSpaceMode::Rehab));
+        assert_eq!(out.null_space_mode, NullSpaceMode::Yoshikawa);
+        let out = run(&mut core, 30, 10, w, set(protocol::NullSpaceMode::Tmi));
+        assert_eq!(out.null_space_mode, NullSpaceMode::Tmi);
+        assert_eq!(
+            (core.stats.mode_changes, core.stats.ignored_mode_changes),
+            (2, 1)
+        );
     }
 
     #[test]

@@ -14,7 +14,12 @@
 //!
 //! With `--device external` the joint state comes from `teleop/<rig>/master/device/joint_state`
 //! (`DeviceJointState`, positions and rates of every joint) and the torques go out on
-//! `teleop/<rig>/master/device/torque` (`DeviceTorque`, `enabled = false` means apply nothing).
+//! `teleop/<rig>/master/device/torque` (`DeviceTorque`, `enabled = true` only while ALIGNING or
+//! ENABLED; `false` means apply nothing).
+//!
+//! Operator commands (`teleop/<rig>/operator/command`) come from the `teleop-ctl` console (the
+//! package's second binary) or any other publisher; a slave reporting FAULT latches this
+//! station in FAULT (`peer_fault`, see `core.rs`).
 
 mod config;
 mod core;
@@ -32,8 +37,8 @@ use clap::Parser;
 use control::nalgebra::SVector;
 use protocol::keys::{self, Rig};
 use protocol::{
-    DeviceJointState, DeviceTorque, Heartbeat, Message, OperatorCommand, SlaveState, StationRole,
-    decode_as,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, Message, OperatorCommand, SlaveState,
+    StationRole, decode_as,
 };
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
@@ -48,7 +53,7 @@ use station_runtime::station::{
     stop_on_signals, write_json,
 };
 use station_runtime::stats::LatencyHistogram;
-use station_runtime::teleop::{TeleopState, Transition};
+use station_runtime::teleop::{TeleopState, Transition, TransitionReason};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
@@ -503,7 +508,10 @@ async fn run<const N: usize>(
     // Heartbeat task; it also reports changes of the slave-ME freshness in the log.
     let state_now = Arc::new(AtomicU8::new(0));
     let me_stale = Arc::new(AtomicBool::new(true));
+    // The current (or last) fault came from the slave reporting FAULT.
+    let peer_fault = Arc::new(AtomicBool::new(false));
     let hb_state = Arc::clone(&state_now);
+    let hb_peer_fault = Arc::clone(&peer_fault);
     let hb_stale = Arc::clone(&me_stale);
     let hb_stop = stop.clone();
     let hb_period = Duration::from_secs_f64(1.0 / config.heartbeat_hz);
@@ -516,6 +524,7 @@ async fn run<const N: usize>(
         let mut reported_stale: Option<bool> = None;
         let started = Instant::now();
         let mut reported_no_slave = false;
+        let mut reported_fault = false;
         while !hb_stop.is_stopped() {
             tick.tick().await;
             seq += 1;
@@ -532,6 +541,25 @@ async fn run<const N: usize>(
                 reported_no_slave = true;
             }
             let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
+            // The master's own faults are non-finite data (state or controller output).
+            let fault = (state == TeleopState::Fault).then(|| {
+                if hb_peer_fault.load(Ordering::Relaxed) {
+                    FaultReason::PeerFault
+                } else {
+                    FaultReason::NonFinite
+                }
+            });
+            if fault.is_some() != reported_fault {
+                reported_fault = fault.is_some();
+                match fault {
+                    Some(FaultReason::PeerFault) => tracing::warn!(
+                        "FAULT: the slave reports FAULT (peer_fault); latched until a reset \
+                         (`teleop-ctl reset`) once the slave has left FAULT"
+                    ),
+                    Some(f) => tracing::warn!("FAULT ({f}); latched until a reset"),
+                    None => tracing::info!("fault cleared"),
+                }
+            }
             let stale = hb_stale.load(Ordering::Relaxed);
             if tmi_mode && reported_stale != Some(stale) && (stale || reported_stale.is_some()) {
                 if stale {
@@ -546,7 +574,7 @@ async fn run<const N: usize>(
                 seq,
                 sent_ns: unix_time_ns(),
                 state: state.to_wire(),
-                fault: None,
+                fault,
             };
             if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {
                 let _ = hb_pub.put(bytes).await;
@@ -571,6 +599,7 @@ async fn run<const N: usize>(
     let rt_state = Arc::clone(&state_now);
     let rt_gone = Arc::clone(&slave_gone);
     let rt_stale = Arc::clone(&me_stale);
+    let rt_peer_fault = Arc::clone(&peer_fault);
     let rt_thread = thread::Builder::new()
         .name("master-rt".into())
         .spawn(move || -> Result<_> {
@@ -626,6 +655,10 @@ async fn run<const N: usize>(
                 }
                 rt_state.store(state_index(out.state), Ordering::Relaxed);
                 rt_stale.store(out.slave_me_stale, Ordering::Relaxed);
+                rt_peer_fault.store(
+                    core.machine().last_fault() == Some(TransitionReason::PeerFault),
+                    Ordering::Relaxed,
+                );
                 if recording {
                     if let Some(t) = out.transition {
                         rec_tx.push(RecEvent::Transition(t));
@@ -699,6 +732,9 @@ async fn run<const N: usize>(
         "setpoint_publish_handover_us": handover_us,
         "slave_liveliness_lost": slave_lost_events.load(Ordering::Relaxed),
         "null_space": {
+            "final_mode": core.null_space_mode().as_str(),
+            "mode_changes": st.mode_changes,
+            "ignored_mode_changes": st.ignored_mode_changes,
             "me_stale_ticks": st.me_stale_ticks,
             "nu": st.nu.summary(),
             "teleop_area": st.teleop_area.summary(),
@@ -708,6 +744,7 @@ async fn run<const N: usize>(
             "work_j": st.work_j,
         },
         "control_errors": st.control_errors,
+        "refused_resets": st.refused_resets,
         "device_rejected": dev_rejected.load(Ordering::Relaxed),
         "outbox": {
             "dropped": outbox_counters.dropped.load(Ordering::Relaxed),
@@ -748,6 +785,13 @@ async fn run<const N: usize>(
         st.work_j,
         st.nu.summary().mean,
         st.teleop_area.summary().mean
+    );
+    let _ = writeln!(
+        text,
+        "null sp.  {} at the end; {} mode change(s) applied, {} ignored",
+        core.null_space_mode().as_str(),
+        st.mode_changes,
+        st.ignored_mode_changes
     );
     let _ = writeln!(
         text,
@@ -832,6 +876,9 @@ fn master_channels(r: &Recorder) -> Result<MasterChannels> {
             ("teleop_area", Number),
             ("null_objective_active", Boolean),
             ("slave_me_stale", Boolean),
+            ("null_space_mode", Str),
+            ("peer_fault", Boolean),
+            ("clutch", Boolean),
             ("lateness_us", Number),
         ]),
     )?;
@@ -891,6 +938,9 @@ fn spawn_feeder(
                                 "teleop_area": out.teleop_area.unwrap_or(0.0),
                                 "null_objective_active": out.null_objective_active,
                                 "slave_me_stale": out.slave_me_stale,
+                                "null_space_mode": out.null_space_mode.as_str(),
+                                "peer_fault": out.peer_fault,
+                                "clutch": out.setpoint.clutch,
                                 "lateness_us": lateness_us,
                             }),
                         ),

@@ -109,7 +109,7 @@ pub enum FaultReason {
     StaleSlaveState,
     /// The peer's heartbeat or liveliness token disappeared (hold).
     LinkLost,
-    /// The peer station reports a fault (hold).
+    /// The peer station reports a fault (the master latches FAULT when the slave does).
     PeerFault,
     /// The external master device stopped sending joint states (hold).
     DeviceLost,

@@ -15,6 +15,11 @@
 //!    |  |
 //!    |  +-- fault reset (conditions cleared) -- FAULT <-- tracking error / limit / non-finite,
 //!                                                         from any state; latched
+//!                                               FAULT <-- peer fault (the peer station reports
+//!                                                         FAULT), from ALIGNING / ENABLED /
+//!                                                         HOLD; latched, and a reset is
+//!                                                         refused while the peer still
+//!                                                         reports it
 //! ```
 
 use std::collections::VecDeque;
@@ -107,6 +112,8 @@ pub enum TransitionReason {
     NonFiniteData,
     /// The operator reset a fault.
     FaultReset,
+    /// The peer station reports FAULT (e.g. the master sees the slave's state in FAULT).
+    PeerFault,
 }
 
 impl TransitionReason {
@@ -124,6 +131,7 @@ impl TransitionReason {
             Self::LimitViolation => "limit_violation",
             Self::NonFiniteData => "non_finite_data",
             Self::FaultReset => "fault_reset",
+            Self::PeerFault => "peer_fault",
         }
     }
 
@@ -132,7 +140,7 @@ impl TransitionReason {
     pub const fn is_fault(self) -> bool {
         matches!(
             self,
-            Self::TrackingError | Self::LimitViolation | Self::NonFiniteData
+            Self::TrackingError | Self::LimitViolation | Self::NonFiniteData | Self::PeerFault
         )
     }
 }
@@ -264,6 +272,8 @@ pub struct TeleopInput {
     pub limit_violation: bool,
     /// Some input data (positions, setpoints, matrices) was not finite.
     pub non_finite: bool,
+    /// The peer station reports FAULT (a level: true for as long as it does).
+    pub peer_fault: bool,
 }
 
 impl Default for TeleopInput {
@@ -279,6 +289,7 @@ impl Default for TeleopInput {
             tracking_error_m: 0.0,
             limit_violation: false,
             non_finite: false,
+            peer_fault: false,
         }
     }
 }
@@ -464,8 +475,9 @@ impl TeleopMachine {
     }
 
     /// The fault condition present in `input`, if any (non-finite first, then limits, then
-    /// tracking error). A non-finite error value counts as non-finite data. In DISABLED the
-    /// tracking and alignment errors are not looked at (nothing is commanded).
+    /// tracking error, then a peer fault). A non-finite error value counts as non-finite data.
+    /// In DISABLED the tracking and alignment errors and the peer's fault are not looked at
+    /// (nothing is commanded; engaging with a faulted peer goes to ALIGNING, then FAULT).
     #[must_use]
     pub fn fault_condition(&self, input: &TeleopInput) -> Option<TransitionReason> {
         // Tracking error matters once engaged, and in FAULT so that a reset is refused while
@@ -481,6 +493,9 @@ impl TeleopMachine {
             Some(TransitionReason::LimitViolation)
         } else if tracking_checked && input.tracking_error_m > self.config.tracking_fault_m {
             Some(TransitionReason::TrackingError)
+        } else if tracking_checked && input.peer_fault {
+            // Checked in FAULT too, so that a reset is refused while the peer still reports it.
+            Some(TransitionReason::PeerFault)
         } else {
             None
         }
@@ -858,6 +873,7 @@ mod tests {
             R::LimitViolation,
             R::NonFiniteData,
             R::FaultReset,
+            R::PeerFault,
         ] {
             assert_eq!(
                 serde_json::to_value(r).unwrap(),
@@ -1049,6 +1065,147 @@ mod tests {
                 (S::Fault, S::Disabled, R::FaultReset)
             );
         }
+    }
+
+    #[test]
+    fn peer_fault_faults_aligning_enabled_and_hold_but_not_disabled() {
+        let peer = TeleopInput {
+            peer_fault: true,
+            ..input()
+        };
+        // DISABLED: nothing is commanded, the peer's fault is not looked at.
+        let mut m = TeleopMachine::new(TeleopConfig::default());
+        assert_eq!(m.step(0.0, &peer), None);
+        assert_eq!(m.state(), S::Disabled);
+        assert_eq!(m.fault_condition(&peer), None);
+        // ALIGNING.
+        let t = m
+            .step(
+                0.1,
+                &TeleopInput {
+                    engage: true,
+                    alignment_error_m: 1.0,
+                    ..input()
+                },
+            )
+            .unwrap();
+        assert_eq!(t.to, S::Aligning);
+        let t = m.step(0.2, &peer).unwrap();
+        assert_eq!(
+            (t.from, t.to, t.reason),
+            (S::Aligning, S::Fault, R::PeerFault)
+        );
+        // ENABLED.
+        let mut m = engaged_enabled();
+        let t = m.step(1.0, &peer).unwrap();
+        assert_eq!(
+            (t.from, t.to, t.reason),
+            (S::Enabled, S::Fault, R::PeerFault)
+        );
+        assert_eq!(m.last_fault(), Some(R::PeerFault));
+        assert!(R::PeerFault.is_fault());
+        // HOLD (the link came back with the peer in FAULT: FAULT wins over link_restored).
+        let mut m = engaged_enabled();
+        m.step(
+            1.0,
+            &TeleopInput {
+                link: LinkStatus::Stale,
+                ..input()
+            },
+        );
+        assert_eq!(m.state(), S::Hold);
+        let t = m
+            .step(
+                1.1,
+                &TeleopInput {
+                    link: LinkStatus::Stale,
+                    peer_fault: true,
+                    ..input()
+                },
+            )
+            .unwrap();
+        assert_eq!((t.from, t.to, t.reason), (S::Hold, S::Fault, R::PeerFault));
+    }
+
+    #[test]
+    fn peer_fault_latches_until_reset_and_peer_cleared() {
+        let mut m = engaged_enabled();
+        let peer = TeleopInput {
+            peer_fault: true,
+            ..input()
+        };
+        m.step(1.0, &peer).unwrap();
+        // A reset while the peer still reports FAULT is refused.
+        let reset = TeleopInput {
+            fault_reset: true,
+            ..input()
+        };
+        assert_eq!(
+            m.step(
+                1.1,
+                &TeleopInput {
+                    peer_fault: true,
+                    ..reset
+                }
+            ),
+            None
+        );
+        assert_eq!(m.state(), S::Fault);
+        // The peer clears, but without a reset the fault stays latched (engage, disengage and
+        // good data change nothing).
+        for i in [
+            input(),
+            TeleopInput {
+                engage: true,
+                ..input()
+            },
+            TeleopInput {
+                disengage: true,
+                ..input()
+            },
+        ] {
+            assert_eq!(m.step(1.2, &i), None);
+            assert_eq!(m.state(), S::Fault);
+        }
+        // Reset with the peer cleared: DISABLED, then an engage goes through ALIGNING.
+        let t = m.step(1.3, &reset).unwrap();
+        assert_eq!(
+            (t.from, t.to, t.reason),
+            (S::Fault, S::Disabled, R::FaultReset)
+        );
+        let t = m
+            .step(
+                1.4,
+                &TeleopInput {
+                    engage: true,
+                    alignment_error_m: 1.0,
+                    ..input()
+                },
+            )
+            .unwrap();
+        assert_eq!((t.from, t.to), (S::Disabled, S::Aligning));
+        // Another local fault while the peer is faulted: a reset is refused until both clear.
+        let mut m = engaged_enabled();
+        m.step(
+            2.0,
+            &TeleopInput {
+                non_finite: true,
+                ..input()
+            },
+        )
+        .unwrap();
+        assert_eq!(m.last_fault(), Some(R::NonFiniteData));
+        assert_eq!(
+            m.step(
+                2.1,
+                &TeleopInput {
+                    peer_fault: true,
+                    ..reset
+                }
+            ),
+            None
+        );
+        assert_eq!(m.step(2.2, &reset).map(|t| t.to), Some(S::Disabled));
     }
 
     #[test]

@@ -140,6 +140,7 @@ fn control_path_steady_state_allocates_nothing() {
                 tracking_error_m: if phase == 950 { 1.0 } else { 0.0 },
                 limit_violation: false,
                 non_finite: false,
+                peer_fault: false,
             };
             // Disengage at 900 then a tracking error at 950 while disabled does nothing; make
             // the fault reachable by engaging again at 920.

@@ -195,6 +195,7 @@ impl SlaveCore {
             TeleopState::Fault => Some(match self.machine.last_fault() {
                 Some(TransitionReason::TrackingError) => FaultReason::TrackingError,
                 Some(TransitionReason::NonFiniteData) => FaultReason::NonFinite,
+                Some(TransitionReason::PeerFault) => FaultReason::PeerFault,
                 _ => FaultReason::JointLimit,
             }),
             _ => None,
@@ -247,6 +248,9 @@ impl SlaveCore {
             tracking_error_m,
             limit_violation: false,
             non_finite: !q.iter().all(|v| v.is_finite()),
+            // The master's state is not a fault input of the slave: a master in FAULT sends
+            // `engaged = false`, which disengages the slave.
+            peer_fault: false,
         };
         let before = self.machine.state();
         let mut transition = self.machine.step(t_s, &machine_input);
