@@ -44,7 +44,7 @@ fn bin_dir() -> Result<PathBuf> {
 }
 
 fn ensure_built(dir: &Path) -> Result<()> {
-    let present = ["master-station", "slave-station"]
+    let present = ["master-station", "slave-station", "teleop-ctl"]
         .iter()
         .all(|b| dir.join(b).exists());
     if present || std::env::var_os("STATION_BIN_DIR").is_some() {
@@ -80,7 +80,8 @@ fn ensure_built(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Path of a station binary (`master-station` or `slave-station`), built if needed.
+/// Path of a station binary (`master-station`, `slave-station` or the operator console
+/// `teleop-ctl`), built if needed.
 pub fn bin(name: &str) -> Result<PathBuf> {
     static BUILT: OnceLock<std::result::Result<PathBuf, String>> = OnceLock::new();
     let dir = BUILT
