@@ -66,6 +66,29 @@ fn ctl(port: u16, a: &[&str]) -> Result<()> {
     Ok(())
 }
 
+/// Starts the slave (listening, `slave_config`, `slave_s` seconds), then the master
+/// (connecting, `master_s` seconds, `master_extra` flags), then the test's [`Monitor`].
+fn start(
+    dir: &Path,
+    port: u16,
+    (slave_config, slave_s): (&str, f64),
+    (master_s, master_extra): (f64, &[&str]),
+) -> Result<(Station, Station, Monitor)> {
+    let s = slave(dir, port, slave_s, slave_config)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let m = master(dir, port, master_s, master_extra)?;
+    let mon = Monitor::connect(port)?;
+    Ok((s, m, mon))
+}
+
+/// Waits (at most 8 s) until both stations report ENABLED; the master's logs on failure.
+fn wait_enabled(mon: &Monitor, m: &Station) -> Result<f64> {
+    mon.wait_for("both enabled", Duration::from_secs(8), |sp, st| {
+        both_in(sp, st, TeleopState::Enabled, 0.0)
+    })
+    .with_context(|| m.logs())
+}
+
 fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
@@ -321,19 +344,14 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
     let dir = tempfile::tempdir()?;
     let port = free_port()?;
     let rec = dir.path().join("master.mcap");
-    let mut s = slave(dir.path(), port, 12.0, SLAVE_NEAR_START_TOML)?;
-    std::thread::sleep(Duration::from_millis(300));
-    let mut m = master(
+    let rec_s = rec.display().to_string();
+    let (mut s, mut m, mon) = start(
         dir.path(),
         port,
-        11.0,
-        &["--record", &rec.display().to_string()],
+        (SLAVE_NEAR_START_TOML, 12.0),
+        (11.0, &["--record", &rec_s]),
     )?;
-    let mon = Monitor::connect(port)?;
-    mon.wait_for("both enabled", Duration::from_secs(8), |sp, st| {
-        both_in(sp, st, TeleopState::Enabled, 0.0)
-    })
-    .with_context(|| m.logs())?;
+    wait_enabled(&mon, &m)?;
     std::thread::sleep(Duration::from_millis(1500));
     ctl(port, &["clutch", "press"])?;
     std::thread::sleep(Duration::from_millis(1500));
@@ -490,20 +508,14 @@ fn mode_changes_apply_without_a_jump_then_disengage_and_engage() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let port = free_port()?;
     let rec = dir.path().join("master.mcap");
-    let mut s = slave(dir.path(), port, 13.0, SLAVE_NEAR_START_TOML)?;
-    std::thread::sleep(Duration::from_millis(300));
-    let mut m = master(
+    let rec_s = rec.display().to_string();
+    let (mut s, mut m, mon) = start(
         dir.path(),
         port,
-        12.0,
-        &["--record", &rec.display().to_string()],
+        (SLAVE_NEAR_START_TOML, 13.0),
+        (12.0, &["--record", &rec_s]),
     )?;
-    let mon = Monitor::connect(port)?;
-    let t_enabled = mon
-        .wait_for("both enabled", Duration::from_secs(8), |sp, st| {
-            both_in(sp, st, TeleopState::Enabled, 0.0)
-        })
-        .with_context(|| m.logs())?;
+    let t_enabled = wait_enabled(&mon, &m)?;
     std::thread::sleep(Duration::from_millis(1000));
     ctl(port, &["mode", "yoshikawa"])?;
     std::thread::sleep(Duration::from_millis(1500));
@@ -602,20 +614,23 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let port = free_port()?;
     // The slave starts where the device's initial pose maps to: the paper's start point.
-    let mut s = slave(dir.path(), port, 10.0, "")?;
-    std::thread::sleep(Duration::from_millis(300));
-    let mut m = master(dir.path(), port, 9.0, &["--device", "external"])?;
-    let mon = Monitor::connect(port)?;
+    let (mut s, mut m, mon) = start(
+        dir.path(),
+        port,
+        ("", 10.0),
+        (9.0, &["--device", "external"]),
+    )?;
     let q0 = control::paper::MASTER_Q0;
-    std::thread::sleep(Duration::from_millis(300));
+    // The master publishes torques from its start, before any device state: wait for some.
+    let until = Instant::now() + Duration::from_secs(5);
+    while mon.torques().len() < 50 && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let t_device = mon.now();
     let before_device = mon.torques();
     mon.set_device(Motion::Still(q0));
     mon.play_device()?;
-    mon.wait_for("both enabled", Duration::from_secs(8), |sp, st| {
-        both_in(sp, st, TeleopState::Enabled, 0.0)
-    })
-    .with_context(|| m.logs())?;
+    wait_enabled(&mon, &m)?;
     let t0 = mon.now();
     let sine = Motion::Sine {
         base: q0,
@@ -732,17 +747,16 @@ fn slave_fault_faults_the_master_and_one_reset_recovers_both() -> Result<()> {
     let _g = serial();
     let dir = tempfile::tempdir()?;
     let port = free_port()?;
-    let mut s = slave(dir.path(), port, 10.0, "")?;
-    std::thread::sleep(Duration::from_millis(300));
-    let mut m = master(dir.path(), port, 9.0, &["--device", "external"])?;
-    let mon = Monitor::connect(port)?;
+    let (mut s, mut m, mon) = start(
+        dir.path(),
+        port,
+        ("", 10.0),
+        (9.0, &["--device", "external"]),
+    )?;
     let q0 = control::paper::MASTER_Q0;
     mon.set_device(Motion::Still(q0));
     mon.play_device()?;
-    mon.wait_for("both enabled", Duration::from_secs(8), |sp, st| {
-        both_in(sp, st, TeleopState::Enabled, 0.0)
-    })
-    .with_context(|| m.logs())?;
+    wait_enabled(&mon, &m)?;
     std::thread::sleep(Duration::from_millis(300));
     let mut jumped = q0;
     jumped[0] += 0.25;
