@@ -50,7 +50,7 @@ use station_runtime::recorder::{
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
     BurstLog, LinkSummary, RejectReason, RxCounters, init_tracing, print_ignoring_broken_pipe,
-    stop_on_signals, write_json,
+    spawn_recorder_feeder, stop_on_signals, write_json, write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition, TransitionReason};
@@ -799,18 +799,7 @@ async fn run<const N: usize>(
         slave_lost_events.load(Ordering::Relaxed),
         st.me_stale_ticks
     );
-    let _ = writeln!(
-        text,
-        "states    final {}; transitions:",
-        core.machine().state()
-    );
-    for t in &transitions {
-        let _ = writeln!(
-            text,
-            "  {:8.3} s  {} -> {} ({})",
-            t.t_s, t.from, t.to, t.reason
-        );
-    }
+    write_transitions(&mut text, core.machine().state(), &transitions);
     print_ignoring_broken_pipe(&text);
     Ok(())
 }
@@ -904,58 +893,46 @@ fn master_channels(r: &Recorder) -> Result<MasterChannels> {
 fn spawn_feeder(
     h: RecorderHandle,
     ch: MasterChannels,
-    mut rx: RingReceiver<RecEvent>,
+    rx: RingReceiver<RecEvent>,
     stop: StopFlag,
 ) -> Result<thread::JoinHandle<()>> {
-    let handle = thread::Builder::new()
-        .name("master-rec".into())
-        .spawn(move || {
-            let drain = |rx: &mut RingReceiver<RecEvent>| {
-                rx.drain(|ev| {
-                    let now = unix_time_ns();
-                    let _ = match ev {
-                        RecEvent::Tick {
-                            t_s,
-                            out,
-                            lateness_us,
-                        } => h.submit_json(
-                            ch.internal,
-                            now,
-                            &json!({
-                                "t_s": t_s,
-                                "state": out.state,
-                                "link": out.link.as_str(),
-                                "device_link": out.device_link.as_str(),
-                                "q_rad": out.q.as_slice(),
-                                "qd_radps": out.qd.as_slice(),
-                                "tau_nm": out.tau.as_slice(),
-                                "ee_m": out.ee,
-                                "x_ref_m": out.x_ref,
-                                "f_h_n": out.f_h,
-                                // NaN is not JSON: absent values are written as 0.
-                                "nu": out.nu.unwrap_or(0.0),
-                                "mu": out.mu,
-                                "teleop_area": out.teleop_area.unwrap_or(0.0),
-                                "null_objective_active": out.null_objective_active,
-                                "slave_me_stale": out.slave_me_stale,
-                                "null_space_mode": out.null_space_mode.as_str(),
-                                "peer_fault": out.peer_fault,
-                                "clutch": out.setpoint.clutch,
-                                "lateness_us": lateness_us,
-                            }),
-                        ),
-                        RecEvent::Transition(t) => h.submit_json(ch.transitions, now, &t),
-                    };
-                });
-            };
-            while !stop.is_stopped() {
-                drain(&mut rx);
-                thread::sleep(Duration::from_millis(20));
-            }
-            drain(&mut rx);
-        })
-        .context("spawning the recorder feeder")?;
-    Ok(handle)
+    spawn_recorder_feeder("master-rec", rx, stop, move |ev| {
+        let now = unix_time_ns();
+        let _ = match ev {
+            RecEvent::Tick {
+                t_s,
+                out,
+                lateness_us,
+            } => h.submit_json(
+                ch.internal,
+                now,
+                &json!({
+                    "t_s": t_s,
+                    "state": out.state,
+                    "link": out.link.as_str(),
+                    "device_link": out.device_link.as_str(),
+                    "q_rad": out.q.as_slice(),
+                    "qd_radps": out.qd.as_slice(),
+                    "tau_nm": out.tau.as_slice(),
+                    "ee_m": out.ee,
+                    "x_ref_m": out.x_ref,
+                    "f_h_n": out.f_h,
+                    // NaN is not JSON: absent values are written as 0.
+                    "nu": out.nu.unwrap_or(0.0),
+                    "mu": out.mu,
+                    "teleop_area": out.teleop_area.unwrap_or(0.0),
+                    "null_objective_active": out.null_objective_active,
+                    "slave_me_stale": out.slave_me_stale,
+                    "null_space_mode": out.null_space_mode.as_str(),
+                    "peer_fault": out.peer_fault,
+                    "clutch": out.setpoint.clutch,
+                    "lateness_us": lateness_us,
+                }),
+            ),
+            RecEvent::Transition(t) => h.submit_json(ch.transitions, now, &t),
+        };
+    })
+    .context("spawning the recorder feeder")
 }
 
 #[cfg(test)]

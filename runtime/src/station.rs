@@ -1,6 +1,7 @@
 //! Pieces both station binaries share outside the control thread: receive counters with the
 //! rejection categories, the `link` and summary objects, a one-line-per-burst logger, tracing
-//! set-up and the signal-driven stop.
+//! set-up, the signal-driven stop, the recorder feeder thread and the summary's transition
+//! lines.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -9,8 +10,10 @@ use std::time::{Duration, Instant};
 use protocol::DecodeError;
 use serde::{Deserialize, Serialize};
 
+use crate::handover::RingReceiver;
 use crate::rt::StopFlag;
 use crate::stats::Percentiles;
+use crate::teleop::{TeleopState, Transition};
 
 /// Why a received payload was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -322,6 +325,76 @@ pub fn print_ignoring_broken_pipe(text: &str) {
 pub fn write_json(path: &std::path::Path, value: &impl Serialize) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
     std::fs::write(path, text + "\n")
+}
+
+/// How often the thread of [`spawn_recorder_feeder`] drains its ring.
+pub const FEEDER_PERIOD: Duration = Duration::from_millis(20);
+
+/// Spawns the thread (named `name`) that turns the control thread's `Copy` events into
+/// recorder messages: every [`FEEDER_PERIOD`] it hands everything queued in `rx` to
+/// `on_event`, until `stop` is raised, and then drains once more so nothing queued before the
+/// stop is lost. `on_event` runs on that thread, where building JSON and allocating are fine.
+///
+/// ```
+/// use station_runtime::handover;
+/// use station_runtime::rt::StopFlag;
+/// use station_runtime::station::spawn_recorder_feeder;
+/// use std::sync::{Arc, Mutex};
+///
+/// let (mut tx, rx) = handover::ring::<u32>(8).unwrap();
+/// let seen = Arc::new(Mutex::new(Vec::new()));
+/// let stop = StopFlag::new();
+/// let sink = Arc::clone(&seen);
+/// let feeder = spawn_recorder_feeder("rec", rx, stop.clone(), move |v| {
+///     sink.lock().unwrap().push(v)
+/// })
+/// .unwrap();
+/// tx.push(1);
+/// tx.push(2);
+/// stop.stop();
+/// feeder.join().unwrap();
+/// assert_eq!(*seen.lock().unwrap(), [1, 2]);
+/// ```
+pub fn spawn_recorder_feeder<E: Send + 'static>(
+    name: &str,
+    mut rx: RingReceiver<E>,
+    stop: StopFlag,
+    mut on_event: impl FnMut(E) + Send + 'static,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name(name.to_owned())
+        .spawn(move || {
+            while !stop.is_stopped() {
+                rx.drain(&mut on_event);
+                std::thread::sleep(FEEDER_PERIOD);
+            }
+            rx.drain(&mut on_event);
+        })
+}
+
+/// Appends the summary's state lines to `text`: `states    final <state>; transitions:` and
+/// one `  <t_s> s  <from> -> <to> (<reason>)` line per transition.
+///
+/// ```
+/// use station_runtime::teleop::{TeleopState as S, Transition, TransitionReason as R};
+/// let mut text = String::new();
+/// let t = Transition { t_s: 1.5, from: S::Disabled, to: S::Aligning, reason: R::OperatorEngage };
+/// station_runtime::station::write_transitions(&mut text, S::Aligning, &[t]);
+/// assert_eq!(
+///     text,
+///     "states    final aligning; transitions:\n     1.500 s  disabled -> aligning (operator_engage)\n"
+/// );
+/// ```
+pub fn write_transitions(text: &mut String, final_state: TeleopState, transitions: &[Transition]) {
+    use std::fmt::Write as _;
+    let _ = writeln!(text, "states    final {final_state}; transitions:");
+    for t in transitions {
+        let _ = writeln!(
+            text,
+            "  {:8.3} s  {} -> {} ({})",
+            t.t_s, t.from, t.to, t.reason
+        );
+    }
 }
 
 #[cfg(test)]

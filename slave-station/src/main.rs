@@ -34,7 +34,8 @@ use station_runtime::recorder::{
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
     BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, init_tracing,
-    print_ignoring_broken_pipe, stop_on_signals, write_json,
+    print_ignoring_broken_pipe, spawn_recorder_feeder, stop_on_signals, write_json,
+    write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition};
@@ -554,18 +555,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         core.hold.drift_m_max * 1e3,
         core.hold.resume_jump_m_max * 1e3
     );
-    let _ = writeln!(
-        text,
-        "states    final {}; transitions:",
-        core.machine().state()
-    );
-    for t in &transitions {
-        let _ = writeln!(
-            text,
-            "  {:8.3} s  {} -> {} ({})",
-            t.t_s, t.from, t.to, t.reason
-        );
-    }
+    write_transitions(&mut text, core.machine().state(), &transitions);
     print_ignoring_broken_pipe(&text);
     Ok(())
 }
@@ -701,64 +691,52 @@ impl SlaveChannels {
 fn spawn_feeder(
     h: RecorderHandle,
     ch: SlaveChannels,
-    mut rx: RingReceiver<RecEvent>,
+    rx: RingReceiver<RecEvent>,
     stop: StopFlag,
 ) -> Result<thread::JoinHandle<()>> {
-    let handle = thread::Builder::new()
-        .name("slave-rec".into())
-        .spawn(move || {
-            let drain = |rx: &mut RingReceiver<RecEvent>| {
-                rx.drain(|ev| {
-                    let now = unix_time_ns();
-                    let _ = match ev {
-                        RecEvent::Tick {
-                            t_s,
-                            out,
-                            lateness_us,
-                            last_seq,
-                        } => h.submit_json(
-                            ch.internal,
-                            now,
-                            &json!({
-                                "t_s": t_s,
-                                "state": out.state,
-                                "link": out.link.as_str(),
-                                "q_rad": out.q,
-                                "qd_radps": out.qd,
-                                "ee_m": out.ee,
-                                "x_cmd_m": out.x_cmd,
-                                "tracking_error_m": out.tracking_error_m,
-                                "alignment_error_m": out.alignment_error_m,
-                                "lateness_us": lateness_us,
-                                "last_applied_setpoint_seq": last_seq,
-                            }),
-                        ),
-                        RecEvent::Tx(s) => h.submit_json(
-                            ch.state_tx,
-                            now,
-                            &json!({
-                                "seq": s.seq,
-                                "sent_ns": s.sent_ns,
-                                "q_rad": s.q_rad.as_slice(),
-                                "qd_radps": s.qd_radps.as_slice(),
-                                "ee_position_m": s.ee_position_m,
-                                "manipulability": s.manipulability.to_array(),
-                                "state": s.state.as_str(),
-                                "last_applied_setpoint_seq": s.last_applied_setpoint_seq,
-                            }),
-                        ),
-                        RecEvent::Transition(t) => h.submit_json(ch.transitions, now, &t),
-                    };
-                });
-            };
-            while !stop.is_stopped() {
-                drain(&mut rx);
-                thread::sleep(Duration::from_millis(20));
-            }
-            drain(&mut rx);
-        })
-        .context("spawning the recorder feeder")?;
-    Ok(handle)
+    spawn_recorder_feeder("slave-rec", rx, stop, move |ev| {
+        let now = unix_time_ns();
+        let _ = match ev {
+            RecEvent::Tick {
+                t_s,
+                out,
+                lateness_us,
+                last_seq,
+            } => h.submit_json(
+                ch.internal,
+                now,
+                &json!({
+                    "t_s": t_s,
+                    "state": out.state,
+                    "link": out.link.as_str(),
+                    "q_rad": out.q,
+                    "qd_radps": out.qd,
+                    "ee_m": out.ee,
+                    "x_cmd_m": out.x_cmd,
+                    "tracking_error_m": out.tracking_error_m,
+                    "alignment_error_m": out.alignment_error_m,
+                    "lateness_us": lateness_us,
+                    "last_applied_setpoint_seq": last_seq,
+                }),
+            ),
+            RecEvent::Tx(s) => h.submit_json(
+                ch.state_tx,
+                now,
+                &json!({
+                    "seq": s.seq,
+                    "sent_ns": s.sent_ns,
+                    "q_rad": s.q_rad.as_slice(),
+                    "qd_radps": s.qd_radps.as_slice(),
+                    "ee_position_m": s.ee_position_m,
+                    "manipulability": s.manipulability.to_array(),
+                    "state": s.state.as_str(),
+                    "last_applied_setpoint_seq": s.last_applied_setpoint_seq,
+                }),
+            ),
+            RecEvent::Transition(t) => h.submit_json(ch.transitions, now, &t),
+        };
+    })
+    .context("spawning the recorder feeder")
 }
 
 #[cfg(test)]
