@@ -42,7 +42,7 @@ use protocol::{
 };
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
-use station_runtime::net::NetArgs;
+use station_runtime::net::{NetArgs, Transport};
 use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
     ChannelId, JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
@@ -279,7 +279,9 @@ async fn run<const N: usize>(
 ) -> Result<()> {
     let stop = StopFlag::new();
     stop_on_signals(stop.clone()).context("installing signal handlers")?;
-    let session = cli.net.open().await.context("opening the zenoh session")?;
+    // The stations use zenoh's LowLatency transport unless told otherwise.
+    let net = cli.net.with_default_transport(Transport::LowLatency);
+    let session = net.open().await.context("opening the zenoh session")?;
 
     let recorder = match &cli.record {
         Some(path) => {

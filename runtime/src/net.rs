@@ -91,6 +91,30 @@ impl Mode {
     }
 }
 
+/// Zenoh unicast transport.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    /// Zenoh's default: a `put` queues the message for zenoh's transmission thread, with
+    /// per-priority queues (QoS) and batching.
+    Default,
+    /// Zenoh's LowLatency transport: a `put` writes to the link from the calling thread (one
+    /// thread hand-over less per message); no priority queues (`transport/unicast/qos` off, as
+    /// zenoh requires) and no fragmentation (every message must fit one batch; ours are
+    /// < 300 B). Used only when both ends of a link ask for it, otherwise the default.
+    LowLatency,
+}
+
+impl Transport {
+    /// The name of the command-line value.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Default => "default",
+            Self::LowLatency => "low-latency",
+        }
+    }
+}
+
 /// Network flags shared by every station binary (`#[command(flatten)]`).
 #[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
 pub struct NetArgs {
@@ -113,13 +137,10 @@ pub struct NetArgs {
     /// Disable multicast scouting (the default; accepted for symmetry with zenoh's examples).
     #[arg(long, overrides_with = "multicast_scouting")]
     pub no_multicast_scouting: bool,
-    /// Use zenoh's LowLatency unicast transport: a `put` writes to the link from the calling
-    /// thread instead of handing the message to zenoh's transmission thread (one thread wake-up
-    /// less per message). Sets `transport/unicast/lowlatency: true` and, as zenoh requires,
-    /// `transport/unicast/qos/enabled: false` (so message priorities are not kept apart).
-    /// Zenoh uses it only when both ends of a link ask for it, otherwise the default transport.
-    #[arg(long)]
-    pub low_latency: bool,
+    /// Zenoh unicast transport [stations' default: low-latency; other tools: zenoh's default]
+    /// (see `docs/stations.md#benchmarks`). Applied after the config file.
+    #[arg(long, value_enum)]
+    pub transport: Option<Transport>,
     /// Any other zenoh config change as `KEY:VALUE` (VALUE in JSON5), e.g.
     /// `--cfg 'transport/unicast/lowlatency:true'` (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
@@ -172,9 +193,14 @@ impl NetArgs {
             "scouting/multicast/enabled",
             (self.multicast_scouting && !self.no_multicast_scouting).to_string(),
         )?;
-        if self.low_latency {
-            insert(&mut config, "transport/unicast/lowlatency", "true".into())?;
-            insert(&mut config, "transport/unicast/qos/enabled", "false".into())?;
+        if let Some(transport) = self.transport {
+            let low = transport == Transport::LowLatency;
+            insert(&mut config, "transport/unicast/lowlatency", low.to_string())?;
+            insert(
+                &mut config,
+                "transport/unicast/qos/enabled",
+                (!low).to_string(),
+            )?;
         }
         for kv in &self.cfg {
             let (key, value) = kv
@@ -183,6 +209,15 @@ impl NetArgs {
             insert(&mut config, key, value.to_owned())?;
         }
         Ok(config)
+    }
+
+    /// These flags with `transport` as the transport when none was given.
+    #[must_use]
+    pub fn with_default_transport(&self, transport: Transport) -> Self {
+        Self {
+            transport: Some(self.transport.unwrap_or(transport)),
+            ..self.clone()
+        }
     }
 
     /// Opens a session with [`Self::zenoh_config`].
@@ -223,21 +258,25 @@ mod tests {
     }
 
     #[test]
-    fn low_latency_sets_both_keys_and_cfg_still_overrides() {
+    fn transport_sets_both_keys_and_cfg_still_overrides() {
         let get = |a: &NetArgs, k: &str| a.zenoh_config().unwrap().get_json(k).unwrap();
         let plain = NetArgs::default();
         assert_eq!(get(&plain, "transport/unicast/lowlatency"), "false");
         assert_eq!(get(&plain, "transport/unicast/qos/enabled"), "true");
-        let ll = NetArgs {
-            low_latency: true,
-            ..NetArgs::default()
-        };
+        let ll = plain.with_default_transport(Transport::LowLatency);
         assert_eq!(get(&ll, "transport/unicast/lowlatency"), "true");
         assert_eq!(get(&ll, "transport/unicast/qos/enabled"), "false");
-        let overridden = NetArgs {
-            low_latency: true,
-            cfg: vec!["transport/unicast/lowlatency:false".into()],
+        // An explicit choice wins over the binary's default.
+        let chosen = NetArgs {
+            transport: Some(Transport::Default),
             ..NetArgs::default()
+        }
+        .with_default_transport(Transport::LowLatency);
+        assert_eq!(get(&chosen, "transport/unicast/lowlatency"), "false");
+        assert_eq!(get(&chosen, "transport/unicast/qos/enabled"), "true");
+        let overridden = NetArgs {
+            cfg: vec!["transport/unicast/lowlatency:false".into()],
+            ..ll
         };
         assert_eq!(get(&overridden, "transport/unicast/lowlatency"), "false");
     }

@@ -26,7 +26,7 @@ use protocol::keys::{self, Rig};
 use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, StationRole, decode_as};
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
-use station_runtime::net::NetArgs;
+use station_runtime::net::{NetArgs, Transport};
 use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
     JsonType, Recorder, RecorderHandle, json_schema_object, unix_time_ns,
@@ -151,7 +151,9 @@ fn main() -> Result<()> {
 async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let stop = StopFlag::new();
     stop_on_signals(stop.clone()).context("installing signal handlers")?;
-    let session = cli.net.open().await.context("opening the zenoh session")?;
+    // The stations use zenoh's LowLatency transport unless told otherwise.
+    let net = cli.net.with_default_transport(Transport::LowLatency);
+    let session = net.open().await.context("opening the zenoh session")?;
 
     // Recording.
     let recorder = match &cli.record {

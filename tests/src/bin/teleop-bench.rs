@@ -42,7 +42,7 @@ use protocol::{
     JointVec, MAX_MESSAGE_LEN, Message, Setpoint, SlaveState, Spd2, TeleopState, decode_as, encode,
 };
 use serde::Serialize;
-use station_runtime::net::NetArgs;
+use station_runtime::net::{NetArgs, Transport};
 use station_runtime::recorder::unix_time_ns;
 use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
 use station_runtime::station::{init_tracing, stop_on_signals, write_json};
@@ -105,10 +105,10 @@ struct RunArgs {
     /// defaults with the slave's loop free-running: `phase_lock_wait_us = 0`).
     #[arg(long, value_delimiter = ',', default_value = "default,unlocked")]
     variants: Vec<Variant>,
-    /// Every session of the run, bare and stations alike, uses zenoh's LowLatency transport
-    /// (the stations' `--low-latency`).
-    #[arg(long)]
-    low_latency: bool,
+    /// Zenoh transport of every session of the run, bare and stations alike (the stations'
+    /// `--transport`; their default is low-latency).
+    #[arg(long, value_enum, default_value = "low-latency")]
+    transport: Transport,
     /// A zenoh config change `KEY:VALUE` for every session of the run, bare and stations
     /// alike (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
@@ -166,8 +166,8 @@ impl Variant {
 struct PingArgs {
     #[arg(long)]
     connect: String,
-    #[arg(long)]
-    low_latency: bool,
+    #[arg(long, value_enum)]
+    transport: Transport,
     #[arg(long)]
     cfg: Vec<String>,
     #[arg(long)]
@@ -185,8 +185,8 @@ struct PingArgs {
 struct PongArgs {
     #[arg(long)]
     listen: String,
-    #[arg(long)]
-    low_latency: bool,
+    #[arg(long, value_enum)]
+    transport: Transport,
     #[arg(long)]
     cfg: Vec<String>,
     #[arg(long)]
@@ -292,7 +292,7 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 async fn ping(a: PingArgs) -> Result<()> {
     let net = NetArgs {
         connect: vec![a.connect.clone()],
-        low_latency: a.low_latency,
+        transport: Some(a.transport),
         cfg: a.cfg.clone(),
         ..NetArgs::default()
     };
@@ -393,7 +393,7 @@ async fn pong(a: PongArgs) -> Result<()> {
     stop_on_signals(stop.clone())?;
     let net = NetArgs {
         listen: vec![a.listen.clone()],
-        low_latency: a.low_latency,
+        transport: Some(a.transport),
         cfg: a.cfg.clone(),
         ..NetArgs::default()
     };
@@ -492,12 +492,11 @@ fn read_csv(path: &Path) -> Result<Vec<Vec<Option<u64>>>> {
         .collect())
 }
 
-/// `args` followed by `--low-latency` if asked and a `--cfg KEY:VALUE` pair per `--cfg` of the
+/// `args` followed by `--transport` and a `--cfg KEY:VALUE` pair per `--cfg` of the
 /// run.
 fn with_cfg(a: &RunArgs, mut args: Vec<String>) -> Vec<String> {
-    if a.low_latency {
-        args.push("--low-latency".into());
-    }
+    args.push("--transport".into());
+    args.push(a.transport.as_str().into());
     for c in &a.cfg {
         args.push("--cfg".into());
         args.push(c.clone());
@@ -1118,11 +1117,7 @@ fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) 
         a.rate_hz,
         std::thread::available_parallelism().map_or(0, usize::from),
         a.publisher_spin_us,
-        if a.low_latency {
-            "LowLatency (--low-latency)"
-        } else {
-            "default"
-        },
+        a.transport.as_str(),
         if a.cfg.is_empty() {
             "none".to_owned()
         } else {
@@ -1280,7 +1275,7 @@ fn run(a: &RunArgs) -> Result<()> {
             "warmup_s": a.warmup,
             "publisher_spin_us": a.publisher_spin_us,
             "pinned_cpus": {"master": master_cpu, "slave": slave_cpu},
-            "zenoh_low_latency": a.low_latency,
+            "zenoh_transport": a.transport.as_str(),
             "zenoh_cfg": a.cfg,
             "payload_bytes": {"setpoint": sp, "slave_state": st},
             "qos": {"congestion_control": "drop", "priority": "real_time", "express": true,
