@@ -404,12 +404,21 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
         .count();
     // The master kept moving: its end-effector path while the clutch was pressed.
     let recording = station_runtime::read_recording(&rec)?;
-    let master_ee: Vec<[f64; 2]> = recording
+    // The simulated operator walks on only while the master is ENABLED; a loaded machine can
+    // put it in HOLD (link_stale) for part of the window, so the motion is measured over the
+    // clutched ENABLED samples and compared with what the operator covers in that time.
+    let clutched_internal: Vec<serde_json::Value> = recording
         .on_topic("/master/internal")
         .filter_map(|msg| msg.json().ok())
         .filter(|j| j["clutch"].as_bool() == Some(true))
+        .collect();
+    let master_ee: Vec<[f64; 2]> = clutched_internal
+        .iter()
+        .filter(|j| j["state"].as_str() == Some("enabled"))
         .filter_map(|j| Some([j["ee_m"][0].as_f64()?, j["ee_m"][1].as_f64()?]))
         .collect();
+    let master_enabled_s = master_ee.len() as f64 * 1e-3;
+    let master_not_enabled = clutched_internal.len() - master_ee.len();
     let master_path: f64 = master_ee
         .windows(2)
         .map(|w| (v2(w[1]) - v2(w[0])).norm())
@@ -448,8 +457,10 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
     let ss = read_json(&dir.path().join("slave.json"))?;
     let tracking_mean = ss["tracking_error_m"]["mean"].as_f64().unwrap_or(f64::NAN);
     println!(
-        "({not_enabled} of {} slave states while clutched not ENABLED)",
-        inside.len()
+        "({not_enabled} of {} slave states and {master_not_enabled} of {} master samples while \
+         clutched not ENABLED)",
+        inside.len(),
+        clutched_internal.len()
     );
     println!(
         "clutch {:.2} s: master moved {:.1} mm, slave moved {:.3} mm, clutched setpoint spread \
@@ -466,8 +477,14 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
         mm(tracking_mean)
     );
     assert!(
-        master_path > 0.015,
-        "master moved {master_path} m while clutched"
+        master_enabled_s > 0.5,
+        "the master was ENABLED only {master_enabled_s} s of the clutch window \
+         ({master_not_enabled} samples not ENABLED)"
+    );
+    // The operator walks at 2 cm/s; the master end-effector lags it a little.
+    assert!(
+        master_path > 0.5 * 0.02 * master_enabled_s,
+        "master moved {master_path} m in {master_enabled_s} s ENABLED while clutched"
     );
     assert!(sp_spread < 1e-9, "clutched setpoint moved {sp_spread} m");
     assert!(
