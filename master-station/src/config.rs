@@ -123,6 +123,8 @@ pub struct MasterConfig {
     /// Publisher thread: `spin_us = 0` parks between frames (the default); `spin_us > 0`
     /// spins at most that long per control period around the next expected frame, which
     /// saves the wake-up of a parked thread and costs up to `spin_us / period` of one core.
+    /// `cpus = "control"` (the default) runs it where `[rt] cpus` pins the control thread,
+    /// `"inherit"` leaves it unpinned, a list such as `[1]` pins it there.
     pub publisher: PublisherSettings,
 }
 

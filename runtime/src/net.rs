@@ -142,7 +142,7 @@ pub struct NetArgs {
     #[arg(long, value_enum)]
     pub transport: Option<Transport>,
     /// Any other zenoh config change as `KEY:VALUE` (VALUE in JSON5), e.g.
-    /// `--cfg 'transport/unicast/lowlatency:true'` (repeatable).
+    /// `--cfg 'transport/unicast/open_timeout:5000'` (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
     pub cfg: Vec<String>,
 }
