@@ -95,6 +95,67 @@ pub struct ConfigError {
     pub why: String,
 }
 
+/// Why a station's TOML configuration file could not be loaded (the cause is the source).
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFileError {
+    /// The file could not be read.
+    #[error("reading station config {}", path.display())]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a valid configuration (syntax, unknown field, wrong type).
+    #[error("parsing station config {}", path.display())]
+    Parse {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why, with the line and column.
+        #[source]
+        source: Box<toml::de::Error>,
+    },
+}
+
+/// A station's configuration: the TOML file at `path` (unknown fields rejected by `T`), or
+/// `T::default()` without one. Values are not checked here (the config's `validate` does).
+pub fn load_config<T>(path: Option<&std::path::Path>) -> Result<T, ConfigFileError>
+where
+    T: serde::de::DeserializeOwned + Default,
+{
+    let Some(path) = path else {
+        return Ok(T::default());
+    };
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    toml::from_str(&text).map_err(|source| ConfigFileError::Parse {
+        path: path.to_owned(),
+        source: Box::new(source),
+    })
+}
+
+/// A `--duration` flag: absent, or finite and positive seconds.
+pub fn check_duration(duration_s: Option<f64>) -> Result<(), ConfigError> {
+    match duration_s {
+        Some(d) if !(d.is_finite() && d > 0.0) => Err(ConfigError {
+            field: "--duration",
+            why: format!("must be a positive number of seconds, got {d}"),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// The stations' tokio runtime: two worker threads for zenoh, signals and the heartbeat.
+pub fn station_tokio_runtime() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+}
+
 /// `v` must be finite and positive.
 pub fn positive(field: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
@@ -443,6 +504,41 @@ pub fn write_transitions(text: &mut String, final_state: TeleopState, transition
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(Debug, Default, PartialEq, Deserialize)]
+    #[serde(deny_unknown_fields, default)]
+    struct Demo {
+        rate_hz: u32,
+    }
+
+    #[test]
+    fn config_files_load_or_say_why_not() {
+        assert_eq!(load_config::<Demo>(None).unwrap(), Demo::default());
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good.toml");
+        std::fs::write(&good, "rate_hz = 500\n").unwrap();
+        assert_eq!(load_config::<Demo>(Some(&good)).unwrap().rate_hz, 500);
+        let typo = dir.path().join("typo.toml");
+        std::fs::write(&typo, "rate_hz = 500\nrate = 1\n").unwrap();
+        let e = load_config::<Demo>(Some(&typo)).unwrap_err();
+        assert!(matches!(e, ConfigFileError::Parse { .. }), "{e}");
+        assert!(e.to_string().contains("typo.toml"), "{e}");
+        let cause = std::error::Error::source(&e).unwrap().to_string();
+        assert!(cause.contains("unknown field `rate`"), "{cause}");
+        let missing = dir.path().join("missing.toml");
+        let e = load_config::<Demo>(Some(&missing)).unwrap_err();
+        assert!(matches!(e, ConfigFileError::Read { .. }), "{e}");
+    }
+
+    #[test]
+    fn durations_must_be_positive_and_finite() {
+        assert!(check_duration(None).is_ok());
+        assert!(check_duration(Some(0.5)).is_ok());
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = check_duration(Some(bad)).unwrap_err();
+            assert_eq!(e.field, "--duration");
+        }
+    }
 
     #[test]
     fn staleness_filter_rejects_queued_messages_whatever_the_clock_offset() {

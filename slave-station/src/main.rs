@@ -33,9 +33,9 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, init_tracing,
-    print_ignoring_broken_pipe, spawn_recorder_feeder, stop_on_signals, write_json,
-    write_transitions,
+    BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, check_duration, init_tracing,
+    load_config, print_ignoring_broken_pipe, spawn_recorder_feeder, station_tokio_runtime,
+    stop_on_signals, write_json, write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition};
@@ -117,15 +117,7 @@ fn main() -> Result<()> {
         print!("{}", toml::to_string_pretty(&SlaveConfig::default())?);
         return Ok(());
     }
-    let mut config = match &cli.station_config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading station config {}", path.display()))?;
-            toml::from_str::<SlaveConfig>(&text)
-                .with_context(|| format!("parsing station config {}", path.display()))?
-        }
-        None => SlaveConfig::default(),
-    };
+    let mut config: SlaveConfig = load_config(cli.station_config.as_deref())?;
     if let Some(rig) = &cli.rig {
         config.rig.clone_from(rig);
     }
@@ -133,17 +125,9 @@ fn main() -> Result<()> {
         config.rate_hz = rate;
     }
     config.validate().context("invalid station configuration")?;
-    if let Some(d) = cli.duration {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration must be a positive number of seconds, got {d}");
-        }
-    }
+    check_duration(cli.duration)?;
     let rig = Rig::new(&config.rig).context("invalid rig name")?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")?;
+    let runtime = station_tokio_runtime().context("starting the tokio runtime")?;
     runtime.block_on(run(cli, config, rig))
 }
 
