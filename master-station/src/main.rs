@@ -49,9 +49,9 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkSummary, RejectReason, RxCounters, check_duration, init_tracing, load_config,
-    print_ignoring_broken_pipe, spawn_recorder_feeder, station_tokio_runtime, stop_on_signals,
-    write_json, write_transitions,
+    BurstLog, LinkSummary, RejectReason, RxCounters, StationArgs, check_duration, init_tracing,
+    load_config, print_ignoring_broken_pipe, spawn_recorder_feeder, station_tokio_runtime,
+    stop_on_signals, write_json, write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition, TransitionReason};
@@ -66,15 +66,8 @@ use crate::operator::{Operator, Path};
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// Station configuration (TOML); defaults to the paper's master in tmi mode.
-    #[arg(long, value_name = "FILE.toml")]
-    station_config: Option<PathBuf>,
-    /// Print the default station configuration and exit.
-    #[arg(long)]
-    print_default_config: bool,
-    /// Rig name (overrides the config file).
-    #[arg(long)]
-    rig: Option<String>,
+    #[command(flatten)]
+    station: StationArgs,
     /// Master and null-space law (overrides the config file).
     #[arg(long = "controller", value_enum, id = "controller")]
     master_mode: Option<Mode>,
@@ -87,18 +80,6 @@ struct Cli {
     /// Wait for an `Engage` operator command instead of engaging at start.
     #[arg(long)]
     no_auto_engage: bool,
-    /// Control-loop rate, Hz (overrides the config file).
-    #[arg(long)]
-    rate_hz: Option<u32>,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long, value_name = "SECONDS")]
-    duration: Option<f64>,
-    /// Record to this MCAP file.
-    #[arg(long, value_name = "FILE.mcap")]
-    record: Option<PathBuf>,
-    /// Write the JSON summary here on exit.
-    #[arg(long, value_name = "FILE.json")]
-    summary: Option<PathBuf>,
     /// Write per-setpoint round-trip samples here on exit (CSV: setpoint seq, round trip ns),
     /// for `teleop-bench`.
     #[arg(long, value_name = "FILE.csv")]
@@ -158,12 +139,12 @@ impl SendTimes {
 fn main() -> Result<()> {
     init_tracing();
     let cli = Cli::parse();
-    if cli.print_default_config {
+    if cli.station.print_default_config {
         print!("{}", toml::to_string_pretty(&MasterConfig::default())?);
         return Ok(());
     }
-    let mut config: MasterConfig = load_config(cli.station_config.as_deref())?;
-    if let Some(rig) = &cli.rig {
+    let mut config: MasterConfig = load_config(cli.station.station_config.as_deref())?;
+    if let Some(rig) = &cli.station.rig {
         config.rig.clone_from(rig);
     }
     if let Some(m) = cli.master_mode {
@@ -178,11 +159,11 @@ fn main() -> Result<()> {
     if cli.no_auto_engage {
         config.auto_engage = false;
     }
-    if let Some(rate) = cli.rate_hz {
+    if let Some(rate) = cli.station.rate_hz {
         config.rate_hz = rate;
     }
     config.validate().context("invalid station configuration")?;
-    check_duration(cli.duration)?;
+    check_duration(cli.station.duration)?;
     let rig = Rig::new(&config.rig).context("invalid rig name")?;
     let operator = match config.device {
         Device::External => None,
@@ -268,7 +249,7 @@ async fn run<const N: usize>(
     let net = cli.net.with_default_transport(Transport::LowLatency);
     let session = net.open().await.context("opening the zenoh session")?;
 
-    let recorder = match &cli.record {
+    let recorder = match &cli.station.record {
         Some(path) => {
             Some(Recorder::create(path).with_context(|| format!("creating {}", path.display()))?)
         }
@@ -288,7 +269,7 @@ async fn run<const N: usize>(
     let rtt = Arc::new(Mutex::new(LatencyHistogram::new()));
     // Per-sample round trips for `--latency-samples`: preallocated, never grows.
     let sample_capacity = if cli.latency_samples.is_some() {
-        let secs = cli.duration.unwrap_or(600.0).clamp(0.0, 3600.0) + 2.0;
+        let secs = cli.station.duration.unwrap_or(600.0).clamp(0.0, 3600.0) + 2.0;
         ((secs * f64::from(config.rate_hz)) as usize).min(1 << 22)
     } else {
         0
@@ -579,7 +560,7 @@ async fn run<const N: usize>(
     // Control thread.
     let rate_hz = config.rate_hz;
     let rt_settings = config.rt.clone();
-    let duration = cli.duration;
+    let duration = cli.station.duration;
     let rec_decimation = u64::from(config.record_decimation);
     let external = config.device == Device::External;
     let rt_stop = stop.clone();
@@ -740,7 +721,7 @@ async fn run<const N: usize>(
         },
         "recording": rec_report,
     });
-    if let Some(path) = &cli.summary {
+    if let Some(path) = &cli.station.summary {
         write_json(path, &summary).with_context(|| format!("writing {}", path.display()))?;
     }
     let mut text = String::new();

@@ -95,6 +95,34 @@ pub struct ConfigError {
     pub why: String,
 }
 
+/// The command-line flags both stations have (`#[command(flatten)]`), besides the network's
+/// ([`crate::net::NetArgs`]).
+#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
+pub struct StationArgs {
+    /// Station configuration (TOML); every field has a default (see
+    /// `--print-default-config`), unknown fields are errors.
+    #[arg(long, value_name = "FILE.toml")]
+    pub station_config: Option<std::path::PathBuf>,
+    /// Print the default station configuration and exit.
+    #[arg(long)]
+    pub print_default_config: bool,
+    /// Rig name (overrides the config file).
+    #[arg(long)]
+    pub rig: Option<String>,
+    /// Control-loop rate, Hz (overrides the config file).
+    #[arg(long)]
+    pub rate_hz: Option<u32>,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Record to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<std::path::PathBuf>,
+    /// Write the JSON summary here on exit.
+    #[arg(long, value_name = "FILE.json")]
+    pub summary: Option<std::path::PathBuf>,
+}
+
 /// Why a station's TOML configuration file could not be loaded (the cause is the source).
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigFileError {

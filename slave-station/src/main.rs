@@ -33,9 +33,9 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, check_duration, init_tracing,
-    load_config, print_ignoring_broken_pipe, spawn_recorder_feeder, station_tokio_runtime,
-    stop_on_signals, write_json, write_transitions,
+    BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, StationArgs, check_duration,
+    init_tracing, load_config, print_ignoring_broken_pipe, spawn_recorder_feeder,
+    station_tokio_runtime, stop_on_signals, write_json, write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition};
@@ -53,27 +53,8 @@ const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// Station configuration (TOML); defaults to the paper's slave.
-    #[arg(long, value_name = "FILE.toml")]
-    station_config: Option<PathBuf>,
-    /// Print the default station configuration and exit.
-    #[arg(long)]
-    print_default_config: bool,
-    /// Rig name (overrides the config file).
-    #[arg(long)]
-    rig: Option<String>,
-    /// Control-loop rate, Hz (overrides the config file).
-    #[arg(long)]
-    rate_hz: Option<u32>,
-    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-    #[arg(long, value_name = "SECONDS")]
-    duration: Option<f64>,
-    /// Record to this MCAP file.
-    #[arg(long, value_name = "FILE.mcap")]
-    record: Option<PathBuf>,
-    /// Write the JSON summary here on exit.
-    #[arg(long, value_name = "FILE.json")]
-    summary: Option<PathBuf>,
+    #[command(flatten)]
+    station: StationArgs,
     /// Write per-setpoint latency samples here on exit (CSV: setpoint seq, tick wait,
     /// processing, publish hand-over and its wake-up and put parts, ns), for `teleop-bench`.
     #[arg(long, value_name = "FILE.csv")]
@@ -113,19 +94,19 @@ fn state_index(s: TeleopState) -> u8 {
 fn main() -> Result<()> {
     init_tracing();
     let cli = Cli::parse();
-    if cli.print_default_config {
+    if cli.station.print_default_config {
         print!("{}", toml::to_string_pretty(&SlaveConfig::default())?);
         return Ok(());
     }
-    let mut config: SlaveConfig = load_config(cli.station_config.as_deref())?;
-    if let Some(rig) = &cli.rig {
+    let mut config: SlaveConfig = load_config(cli.station.station_config.as_deref())?;
+    if let Some(rig) = &cli.station.rig {
         config.rig.clone_from(rig);
     }
-    if let Some(rate) = cli.rate_hz {
+    if let Some(rate) = cli.station.rate_hz {
         config.rate_hz = rate;
     }
     config.validate().context("invalid station configuration")?;
-    check_duration(cli.duration)?;
+    check_duration(cli.station.duration)?;
     let rig = Rig::new(&config.rig).context("invalid rig name")?;
     let runtime = station_tokio_runtime().context("starting the tokio runtime")?;
     runtime.block_on(run(cli, config, rig))
@@ -140,7 +121,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let session = net.open().await.context("opening the zenoh session")?;
 
     // Recording.
-    let recorder = match &cli.record {
+    let recorder = match &cli.station.record {
         Some(path) => {
             Some(Recorder::create(path).with_context(|| format!("creating {}", path.display()))?)
         }
@@ -281,7 +262,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         .context("declaring the heartbeat publisher")?;
     // Hand-over time control thread -> put returned, per state (preallocated, never grows).
     let sample_capacity = if cli.latency_samples.is_some() {
-        sample_capacity(cli.duration, config.rate_hz)
+        sample_capacity(cli.station.duration, config.rate_hz)
     } else {
         0
     };
@@ -355,7 +336,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let rt_settings = config.rt.clone();
     let mut phase_lock = config.phase_lock().context("phase_lock_wait_us")?;
     let phase_lock_wait_us = phase_lock.map(|l| l.target_wait_ns() as f64 * 1e-3);
-    let duration = cli.duration;
+    let duration = cli.station.duration;
     let decimation = u64::from(config.state_decimation);
     let rec_decimation = u64::from(config.record_decimation);
     let rt_stop = stop.clone();
@@ -520,7 +501,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         },
         "recording": rec_report,
     });
-    if let Some(path) = &cli.summary {
+    if let Some(path) = &cli.station.summary {
         write_json(path, &summary).with_context(|| format!("writing {}", path.display()))?;
     }
     let mut text = String::new();
