@@ -353,6 +353,25 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
     )?;
     wait_enabled(&mon, &m)?;
     std::thread::sleep(Duration::from_millis(1500));
+    // Press only in a steady ENABLED: a loaded machine can HOLD the pair for a moment, and a
+    // clutch pressed while re-ALIGNING keeps the master ALIGNING (and its operator still) for
+    // the whole window.
+    mon.wait_for(
+        "master steadily enabled",
+        Duration::from_secs(8),
+        |sp, _| {
+            let Some(&(t_last, _)) = sp.last() else {
+                return false;
+            };
+            sp.first().is_some_and(|(t0, _)| *t0 < t_last - 0.3)
+                && sp
+                    .iter()
+                    .rev()
+                    .take_while(|(t, _)| *t > t_last - 0.3)
+                    .all(|(_, p)| p.master_state == TeleopState::Enabled)
+        },
+    )
+    .with_context(|| m.logs())?;
     ctl(port, &["clutch", "press"])?;
     std::thread::sleep(Duration::from_millis(1500));
     ctl(port, &["clutch", "release"])?;
@@ -476,10 +495,16 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
         mm(resumed),
         mm(tracking_mean)
     );
+    let master_states: Vec<&str> = clutched_internal
+        .iter()
+        .filter_map(|j| j["state"].as_str())
+        .collect();
     assert!(
         master_enabled_s > 0.5,
         "the master was ENABLED only {master_enabled_s} s of the clutch window \
-         ({master_not_enabled} samples not ENABLED)"
+         ({master_not_enabled} samples not ENABLED; first {:?}, last {:?})",
+        master_states.first(),
+        master_states.last()
     );
     // The operator walks at 2 cm/s; the master end-effector lags it a little.
     assert!(
