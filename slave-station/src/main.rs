@@ -334,7 +334,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let mut core = SlaveCore::new(&config).context("initialising the simulated slave")?;
     let rate_hz = config.rate_hz;
     let rt_settings = config.rt.clone();
-    let mut phase_lock = config.phase_lock().context("phase_lock_wait_us")?;
+    let phase_lock = config.phase_lock().context("phase_lock_wait_us")?;
     let phase_lock_wait_us = phase_lock.map(|l| l.target_wait_ns() as f64 * 1e-3);
     let duration = cli.station.duration;
     let decimation = u64::from(config.state_decimation);
@@ -354,8 +354,6 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 tracing::warn!("real-time setting refused: {w}");
             }
             let mut rt = RtLoop::new(rate_hz)?.with_stop_flag(rt_stop);
-            // Sum of the schedule shifts asked for by the phase lock, ns.
-            let mut phase_shift_ns: i64 = 0;
             let stats = rt.run_phased(|tick, shift| {
                 if duration.is_some_and(|d| tick.t_s >= d) {
                     return std::ops::ControlFlow::Break(());
@@ -390,10 +388,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                         let read_ns = monotonic_ns();
                         let wait_ns = read_ns.saturating_sub(s.stamp_ns);
                         core.tick_wait.record_ns(wait_ns);
-                        if let Some(lock) = &mut phase_lock {
-                            let step = lock.update(wait_ns);
-                            shift.request(step);
-                            phase_shift_ns = phase_shift_ns.saturating_add(step);
+                        if let Some(lock) = &phase_lock {
+                            shift.request(lock.update(wait_ns));
                         }
                         applied = Some((s.value.seq, read_ns, wait_ns));
                     }
@@ -434,14 +430,14 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 }
                 std::ops::ControlFlow::Continue(())
             });
-            Ok((stats, core, processing, samples, phase_shift_ns))
+            Ok((stats, core, processing, samples))
         })
         .context("spawning the control thread")?;
 
     let joined = tokio::task::spawn_blocking(move || rt_thread.join())
         .await
         .context("waiting for the control thread")?;
-    let (loop_stats, core, processing, samples, phase_shift_ns) = match joined {
+    let (loop_stats, core, processing, samples) = match joined {
         Ok(r) => r?,
         Err(_) => bail!("the control thread panicked"),
     };
@@ -485,7 +481,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         "setpoint_tick_wait_us": core.tick_wait.percentiles(),
         "phase_lock": {
             "target_wait_us": phase_lock_wait_us,
-            "shift_requested_us": phase_shift_ns as f64 * 1e-3,
+            "shift_us": loop_stats.phase_shift_ns as f64 * 1e-3,
         },
         "setpoint_processing_us": processing.percentiles(),
         "state_publish_handover_us": handover_us,

@@ -171,6 +171,9 @@ pub struct LoopStats {
     pub missed_deadlines: u64,
     /// Wake-up lateness percentiles in microseconds.
     pub lateness_us: Percentiles,
+    /// Sum of the schedule shifts applied ([`RtLoop::run_phased`]), ns; 0 for [`RtLoop::run`].
+    #[serde(default)]
+    pub phase_shift_ns: i64,
 }
 
 /// Fixed-rate loop on absolute deadlines; see the [module docs](self).
@@ -270,6 +273,7 @@ impl RtLoop {
         let mut overruns: u64 = 0;
         let mut missed: u64 = 0;
         let mut shift = PhaseShift::default();
+        let mut total_shift_ns: i64 = 0;
         loop {
             let deadline = start.saturating_add(self.offset_ns(k));
             sys::sleep_until_ns(deadline);
@@ -310,7 +314,7 @@ impl RtLoop {
                 let earliest = -i64::try_from(next_deadline.saturating_sub(now)).unwrap_or(0);
                 let applied = requested.max(earliest);
                 start = start.saturating_add_signed(applied);
-                shift.total_ns = shift.total_ns.saturating_add(applied);
+                total_shift_ns = total_shift_ns.saturating_add(applied);
             }
         }
         LoopStats {
@@ -319,6 +323,7 @@ impl RtLoop {
             overruns,
             missed_deadlines: missed,
             lateness_us: self.lateness.percentiles(),
+            phase_shift_ns: total_shift_ns,
         }
     }
 }
@@ -327,7 +332,6 @@ impl RtLoop {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PhaseShift {
     requested_ns: i64,
-    total_ns: i64,
 }
 
 impl PhaseShift {
@@ -335,12 +339,6 @@ impl PhaseShift {
     /// of a tick wins. Clamped as [`RtLoop::run_phased`] says.
     pub fn request(&mut self, ns: i64) {
         self.requested_ns = ns;
-    }
-
-    /// Sum of the shifts applied so far, ns.
-    #[must_use]
-    pub const fn total_ns(&self) -> i64 {
-        self.total_ns
     }
 }
 
@@ -444,6 +442,7 @@ mod tests {
         // Net: +1 ms - 1 ms - 0.25 ms over 59 periods.
         let total = deadlines[59] as i64 - deadlines[0] as i64;
         assert_eq!(total, 59_000_000 - 250_000);
+        assert_eq!(stats.phase_shift_ns, -250_000);
     }
 
     #[test]
@@ -493,6 +492,7 @@ mod tests {
             overruns: 1,
             missed_deadlines: 2,
             lateness_us: Percentiles::default(),
+            phase_shift_ns: 0,
         };
         let v = serde_json::to_value(s).unwrap();
         for key in ["rate_hz", "cycles", "overruns", "lateness_us"] {

@@ -16,7 +16,7 @@
 //! use station_runtime::rt::PhaseLock;
 //!
 //! // 1 kHz, aim for setpoints to wait 150 us for the tick.
-//! let mut lock = PhaseLock::new(1_000_000, 150_000).unwrap();
+//! let lock = PhaseLock::new(1_000_000, 150_000).unwrap();
 //! // A setpoint waited 650 us: the ticks are 500 us too late, move them earlier.
 //! assert!(lock.update(650_000) < 0);
 //! // One that waited 100 us: 50 us too early, move later.
@@ -46,7 +46,6 @@ pub enum PhaseLockError {
 pub struct PhaseLock {
     period_ns: i64,
     target_ns: i64,
-    gain: f64,
     max_step_ns: i64,
 }
 
@@ -72,7 +71,6 @@ impl PhaseLock {
         Ok(Self {
             period_ns: period,
             target_ns: i64::try_from(target_wait_ns).unwrap_or(0),
-            gain: Self::GAIN,
             max_step_ns: (period / 50).max(1),
         })
     }
@@ -98,8 +96,8 @@ impl PhaseLock {
     /// The schedule shift to request after a fresh setpoint that waited `wait_ns` (negative:
     /// earlier ticks).
     #[must_use]
-    pub fn update(&mut self, wait_ns: u64) -> i64 {
-        let step = -(self.gain * self.error_ns(wait_ns) as f64).round() as i64;
+    pub fn update(&self, wait_ns: u64) -> i64 {
+        let step = -(Self::GAIN * self.error_ns(wait_ns) as f64).round() as i64;
         step.clamp(-self.max_step_ns, self.max_step_ns)
     }
 }
@@ -114,7 +112,7 @@ mod tests {
     /// Simulates arrivals at a fixed phase (plus deterministic jitter) against a loop whose
     /// schedule the lock moves; returns the waits after `n` setpoints.
     fn simulate(initial_offset_ns: i64, jitter_ns: i64, n: usize) -> Vec<u64> {
-        let mut lock = PhaseLock::new(PERIOD, 150_000).unwrap();
+        let lock = PhaseLock::new(PERIOD, 150_000).unwrap();
         let period = PERIOD as i64;
         // Tick k is at k * period + phase; setpoint k arrives at k * period + jitter.
         let mut phase = initial_offset_ns;
@@ -164,7 +162,7 @@ mod tests {
 
     #[test]
     fn steps_are_bounded_and_the_error_wraps() {
-        let mut lock = PhaseLock::new(PERIOD, 150_000).unwrap();
+        let lock = PhaseLock::new(PERIOD, 150_000).unwrap();
         assert_eq!(lock.error_ns(150_000), 0);
         assert_eq!(lock.error_ns(650_000), 500_000);
         assert_eq!(lock.error_ns(651_000), -499_000);
