@@ -45,7 +45,7 @@ use serde::Serialize;
 use station_runtime::net::{NetArgs, Transport};
 use station_runtime::recorder::unix_time_ns;
 use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
-use station_runtime::station::{init_tracing, stop_on_signals, write_json};
+use station_runtime::station::{init_tracing, station_tokio_runtime, stop_on_signals, write_json};
 use station_runtime::stats::{LatencyHistogram, Percentiles};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
@@ -142,8 +142,33 @@ impl Variant {
         }
     }
 
-    /// The TOML appended to a station's config: `cpu` is that station's control CPU.
-    fn toml(self, cpu: usize, spin_us: u32) -> String {
+    /// The slave's and the master's config files for this variant (the slave always starts
+    /// next to the W path). Nothing is added for `default` without a spin window, so that run
+    /// is the shipped configuration.
+    fn configs(self, spin_us: u32) -> (String, String) {
+        let (master_cpu, slave_cpu) = station_cpus();
+        let master_cpu = if self == Self::Shared {
+            slave_cpu
+        } else {
+            master_cpu
+        };
+        // Top-level keys come before any table.
+        let unlocked = if self == Self::Unlocked {
+            "phase_lock_wait_us = 0\n"
+        } else {
+            ""
+        };
+        (
+            format!(
+                "{SLAVE_NEAR_START_TOML}{unlocked}{}",
+                self.tables(slave_cpu, spin_us)
+            ),
+            self.tables(master_cpu, spin_us),
+        )
+    }
+
+    /// The `[rt]` and `[publisher]` tables of a station whose control CPU is `cpu`.
+    fn tables(self, cpu: usize, spin_us: u32) -> String {
         let mut publisher = Vec::new();
         if spin_us > 0 {
             publisher.push(format!("spin_us = {spin_us}"));
@@ -212,11 +237,7 @@ fn main() -> Result<()> {
 
 /// The stations' runtime shape: tokio with two workers, zenoh on top.
 fn tokio_rt() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")
+    station_tokio_runtime().context("starting the tokio runtime")
 }
 
 // ---------------------------------------------------------------- bare ping-pong
@@ -602,30 +623,9 @@ fn station_cpus() -> (usize, usize) {
 
 fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationData> {
     let port = free_port()?;
-    // Nothing is appended for `default` without a spin window, so that run is unchanged.
-    let (mut master_cpu, slave_cpu) = station_cpus();
-    if variant == Variant::Shared {
-        master_cpu = slave_cpu;
-    }
-    // Top-level keys before any table.
-    let unlocked = if variant == Variant::Unlocked {
-        "phase_lock_wait_us = 0\n"
-    } else {
-        ""
-    };
-    let cfg = write_file(
-        dir,
-        "slave.toml",
-        &format!(
-            "{SLAVE_NEAR_START_TOML}{unlocked}{}",
-            variant.toml(slave_cpu, a.publisher_spin_us)
-        ),
-    )?;
-    let master_cfg = write_file(
-        dir,
-        "master.toml",
-        &variant.toml(master_cpu, a.publisher_spin_us),
-    )?;
+    let (slave_toml, master_toml) = variant.configs(a.publisher_spin_us);
+    let cfg = write_file(dir, "slave.toml", &slave_toml)?;
+    let master_cfg = write_file(dir, "master.toml", &master_toml)?;
     // ~0.3-1 s of alignment before ENABLED, then `duration` s.
     let master_s = a.duration + 1.5;
     let slave_s = master_s + 1.0;
