@@ -220,6 +220,52 @@ pub fn transitions(summary: &serde_json::Value) -> Vec<(String, String, String, 
 /// a fraction of a second instead of the ~10 s from the paper's start point.
 pub const SLAVE_NEAR_START_TOML: &str = "initial_ee_m = [0.415, 0.115]\n";
 
+/// Starts `slave-station` listening on `tcp/127.0.0.1:<port>` for `duration` s, with
+/// `config_toml` as its station config (written to `dir/slave.toml`), its summary in
+/// `dir/slave.json`, and `extra` arguments.
+pub fn start_slave(
+    dir: &Path,
+    port: u16,
+    duration: f64,
+    config_toml: &str,
+    extra: &[&str],
+) -> Result<Station> {
+    let cfg = write_file(dir, "slave.toml", config_toml)?;
+    let mut a = args(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--station-config",
+        &cfg.display().to_string(),
+        "--duration",
+        &duration.to_string(),
+        "--summary",
+        &dir.join("slave.json").display().to_string(),
+    ]);
+    a.extend(args(extra));
+    Station::start("slave-station", "slave", &a, dir)
+}
+
+/// Starts `master-station` connecting to `tcp/127.0.0.1:<port>` for `duration` s, logging and
+/// writing its summary as `dir/<name>.*`, with `extra` arguments.
+pub fn start_master(
+    dir: &Path,
+    port: u16,
+    duration: f64,
+    name: &str,
+    extra: &[&str],
+) -> Result<Station> {
+    let mut a = args(&[
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--duration",
+        &duration.to_string(),
+        "--summary",
+        &dir.join(format!("{name}.json")).display().to_string(),
+    ]);
+    a.extend(args(extra));
+    Station::start("master-station", name, &a, dir)
+}
+
 /// Writes `text` to `dir/name` and returns the path.
 pub fn write_file(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
     let p = dir.join(name);

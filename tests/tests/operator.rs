@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use control::nalgebra::{SVector, Vector2};
 use integration_tests::{
-    SLAVE_NEAR_START_TOML, Station, args, bin, free_port, read_json, serial, transitions,
-    write_file,
+    SLAVE_NEAR_START_TOML, Station, bin, free_port, read_json, serial, start_master, start_slave,
+    transitions,
 };
 use protocol::keys::{self, Rig};
 use protocol::{
@@ -22,31 +22,11 @@ use protocol::{
 };
 
 fn slave(dir: &Path, port: u16, duration: f64, config: &str) -> Result<Station> {
-    let cfg = write_file(dir, "slave.toml", config)?;
-    let a = args(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--station-config",
-        &cfg.display().to_string(),
-        "--duration",
-        &duration.to_string(),
-        "--summary",
-        &dir.join("slave.json").display().to_string(),
-    ]);
-    Station::start("slave-station", "slave", &a, dir)
+    start_slave(dir, port, duration, config, &[])
 }
 
 fn master(dir: &Path, port: u16, duration: f64, extra: &[&str]) -> Result<Station> {
-    let mut a = args(&[
-        "--connect",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--duration",
-        &duration.to_string(),
-        "--summary",
-        &dir.join("master.json").display().to_string(),
-    ]);
-    a.extend(args(extra));
-    Station::start("master-station", "master", &a, dir)
+    start_master(dir, port, duration, "master", extra)
 }
 
 /// Runs `teleop-ctl --connect tcp/127.0.0.1:<port> <a...>` and requires success.

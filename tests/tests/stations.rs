@@ -7,37 +7,17 @@ use std::time::Duration;
 
 use anyhow::Result;
 use integration_tests::{
-    SLAVE_NEAR_START_TOML, Station, args, free_port, read_json, serial, transitions, write_file,
+    SLAVE_NEAR_START_TOML, Station, args, free_port, read_json, serial, start_master, start_slave,
+    transitions, write_file,
 };
 use protocol::{Heartbeat, Message, Setpoint, StationRole, TeleopState, encode_to_vec};
 
 fn slave(dir: &Path, port: u16, duration: f64, extra: &[&str]) -> Result<Station> {
-    let cfg = write_file(dir, "slave.toml", SLAVE_NEAR_START_TOML)?;
-    let mut a = args(&[
-        "--listen",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--station-config",
-        &cfg.display().to_string(),
-        "--duration",
-        &duration.to_string(),
-        "--summary",
-        &dir.join("slave.json").display().to_string(),
-    ]);
-    a.extend(args(extra));
-    Station::start("slave-station", "slave", &a, dir)
+    start_slave(dir, port, duration, SLAVE_NEAR_START_TOML, extra)
 }
 
 fn master(dir: &Path, port: u16, duration: f64, name: &str, extra: &[&str]) -> Result<Station> {
-    let mut a = args(&[
-        "--connect",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--duration",
-        &duration.to_string(),
-        "--summary",
-        &dir.join(format!("{name}.json")).display().to_string(),
-    ]);
-    a.extend(args(extra));
-    Station::start("master-station", name, &a, dir)
+    start_master(dir, port, duration, name, extra)
 }
 
 fn f(v: &serde_json::Value, path: &[&str]) -> f64 {

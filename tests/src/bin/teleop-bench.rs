@@ -37,7 +37,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use integration_tests::{SLAVE_NEAR_START_TOML, Station, free_port, read_json, write_file};
+use integration_tests::{
+    SLAVE_NEAR_START_TOML, free_port, read_json, start_master, start_slave, write_file,
+};
 use protocol::{
     JointVec, MAX_MESSAGE_LEN, Message, Setpoint, SlaveState, Spd2, TeleopState, decode_as, encode,
 };
@@ -613,6 +615,11 @@ struct StationData {
     wall_s: f64,
 }
 
+/// `v` as the `&str`s the station launchers take.
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 /// The CPUs the pinned variants put the master's and the slave's control threads on: the
 /// first two this process may use (the same one if it may use only one).
 fn station_cpus() -> (usize, usize) {
@@ -624,56 +631,35 @@ fn station_cpus() -> (usize, usize) {
 fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationData> {
     let port = free_port()?;
     let (slave_toml, master_toml) = variant.configs(a.publisher_spin_us);
-    let cfg = write_file(dir, "slave.toml", &slave_toml)?;
     let master_cfg = write_file(dir, "master.toml", &master_toml)?;
     // ~0.3-1 s of alignment before ENABLED, then `duration` s.
     let master_s = a.duration + 1.5;
     let slave_s = master_s + 1.0;
     let p = |n: &str| dir.join(n).display().to_string();
-    let slave_args: Vec<String> = [
-        "--listen",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--station-config",
-        &cfg.display().to_string(),
-        "--rate-hz",
-        &a.rate_hz.to_string(),
-        "--duration",
-        &slave_s.to_string(),
-        "--record",
-        &p("slave.mcap"),
-        "--summary",
-        &p("slave.json"),
-        "--latency-samples",
-        &p("slave-samples.csv"),
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
-    let slave_args = with_cfg(a, slave_args);
+    // Each station: rate, recording and samples, then the run's zenoh flags.
+    let extra = |name: &str| {
+        with_cfg(
+            a,
+            vec![
+                "--rate-hz".into(),
+                a.rate_hz.to_string(),
+                "--record".into(),
+                p(&format!("{name}.mcap")),
+                "--latency-samples".into(),
+                p(&format!("{name}-samples.csv")),
+            ],
+        )
+    };
+    let slave_extra = extra("slave");
     let slave_started = std::time::Instant::now();
-    let mut slave = Station::start("slave-station", "slave", &slave_args, dir)?;
+    let mut slave = start_slave(dir, port, slave_s, &slave_toml, &strs(&slave_extra))?;
     std::thread::sleep(Duration::from_millis(300));
-    let master_args: Vec<String> = [
-        "--connect",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--station-config",
-        &master_cfg.display().to_string(),
-        "--rate-hz",
-        &a.rate_hz.to_string(),
-        "--duration",
-        &master_s.to_string(),
-        "--record",
-        &p("master.mcap"),
-        "--summary",
-        &p("master.json"),
-        "--latency-samples",
-        &p("master-samples.csv"),
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
-    let master_args = with_cfg(a, master_args);
-    let mut master = Station::start("master-station", "master", &master_args, dir)?;
+    let mut master_extra = vec![
+        "--station-config".to_owned(),
+        master_cfg.display().to_string(),
+    ];
+    master_extra.extend(extra("master"));
+    let mut master = start_master(dir, port, master_s, "master", &strs(&master_extra))?;
     let limit = Duration::from_secs_f64(slave_s + 30.0);
     if !master.wait(limit)? {
         bail!("master-station failed\n{}", master.logs());
