@@ -8,8 +8,8 @@ use serde::Deserialize;
 use crate::joints::RawJointVec;
 use crate::spd::RawSpd2;
 use crate::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, OperatorCommand, Setpoint,
-    SlaveState, Spd2, TeleopState,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, LinkHealth, OperatorCommand,
+    Setpoint, SlaveState, Spd2, TeleopState,
 };
 
 /// The protocol version this crate writes and the only one it accepts.
@@ -50,6 +50,8 @@ pub enum MessageKind {
     DeviceJointState = 5,
     /// [`DeviceTorque`], master -> device.
     DeviceTorque = 6,
+    /// [`LinkHealth`], both ways (each station its own).
+    LinkHealth = 7,
 }
 
 impl MessageKind {
@@ -61,6 +63,7 @@ impl MessageKind {
         MessageKind::OperatorCommand,
         MessageKind::DeviceJointState,
         MessageKind::DeviceTorque,
+        MessageKind::LinkHealth,
     ];
 
     /// The wire tag.
@@ -87,6 +90,7 @@ impl MessageKind {
             4 => Self::OperatorCommand,
             5 => Self::DeviceJointState,
             6 => Self::DeviceTorque,
+            7 => Self::LinkHealth,
             _ => return None,
         })
     }
@@ -105,6 +109,7 @@ impl MessageKind {
             Self::OperatorCommand => "operator_command",
             Self::DeviceJointState => "device_joint_state",
             Self::DeviceTorque => "device_torque",
+            Self::LinkHealth => "link_health",
         }
     }
 }
@@ -130,6 +135,8 @@ pub enum Message {
     DeviceJointState(DeviceJointState),
     /// External device torque command.
     DeviceTorque(DeviceTorque),
+    /// A station's link health, both ways.
+    LinkHealth(LinkHealth),
 }
 
 impl Message {
@@ -148,6 +155,7 @@ impl Message {
             Self::OperatorCommand(_) => MessageKind::OperatorCommand,
             Self::DeviceJointState(_) => MessageKind::DeviceJointState,
             Self::DeviceTorque(_) => MessageKind::DeviceTorque,
+            Self::LinkHealth(_) => MessageKind::LinkHealth,
         }
     }
 
@@ -169,6 +177,7 @@ impl Message {
             Self::OperatorCommand(_) => None,
             Self::DeviceJointState(m) => Some(m.seq),
             Self::DeviceTorque(m) => Some(m.seq),
+            Self::LinkHealth(m) => Some(m.seq),
         }
     }
 
@@ -189,6 +198,7 @@ impl Message {
             Self::OperatorCommand(_) => None,
             Self::DeviceJointState(m) => Some(m.sent_ns),
             Self::DeviceTorque(m) => Some(m.sent_ns),
+            Self::LinkHealth(m) => Some(m.sent_ns),
         }
     }
 }
@@ -242,7 +252,8 @@ payload!(
     Heartbeat,
     OperatorCommand,
     DeviceJointState,
-    DeviceTorque
+    DeviceTorque,
+    LinkHealth
 );
 
 /// Why a message could not be encoded.
@@ -272,6 +283,16 @@ pub enum EncodeError {
     Codec {
         /// Kind of the message being encoded.
         kind: MessageKind,
+    },
+    /// A field holds a value out of its range (e.g. a [`LinkHealth`] budget
+    /// below the configured one); the peer would reject it, so it is never
+    /// sent.
+    #[error("{kind} field `{field}` is out of range")]
+    InvalidValue {
+        /// Kind of the message being encoded.
+        kind: MessageKind,
+        /// Name of the offending field.
+        field: &'static str,
     },
 }
 
@@ -352,13 +373,23 @@ pub enum DecodeError {
         /// Kind received.
         found: MessageKind,
     },
+    /// A well-formed field holds a value out of its range (e.g. a
+    /// [`LinkHealth`] budget below the configured one).
+    #[error("{kind} field `{field}` is out of range")]
+    InvalidValue {
+        /// Kind announced by the header.
+        kind: MessageKind,
+        /// Name of the offending field.
+        field: &'static str,
+    },
 }
 
 /// Encodes `message` into `buf` (header then body) and returns the number of
 /// bytes written. Does not allocate.
 ///
-/// Rejects messages with a non-finite float, so a NaN is never put on the
-/// wire.
+/// Rejects messages with a non-finite float or a value out of its range
+/// (see [`DecodeError::InvalidValue`]), so the peer is never sent what it
+/// would reject.
 ///
 /// ```
 /// use protocol::{decode, encode, Message, OperatorCommand, MAX_MESSAGE_LEN};
@@ -371,6 +402,9 @@ pub fn encode(message: &Message, buf: &mut [u8]) -> Result<usize, EncodeError> {
     let kind = message.kind();
     if let Err(field) = check_finite(message) {
         return Err(EncodeError::NonFinite { kind, field });
+    }
+    if let Err(field) = check_ranges(message) {
+        return Err(EncodeError::InvalidValue { kind, field });
     }
     let too_small = EncodeError::BufferTooSmall {
         kind,
@@ -388,6 +422,7 @@ pub fn encode(message: &Message, buf: &mut [u8]) -> Result<usize, EncodeError> {
         Message::OperatorCommand(m) => postcard::to_slice(m, body),
         Message::DeviceJointState(m) => postcard::to_slice(m, body),
         Message::DeviceTorque(m) => postcard::to_slice(m, body),
+        Message::LinkHealth(m) => postcard::to_slice(m, body),
     };
     match written {
         Ok(used) => Ok(HEADER_LEN + used.len()),
@@ -451,8 +486,10 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
         MessageKind::DeviceTorque => {
             Message::DeviceTorque(body_of::<RawDeviceTorque>(kind, body)?.validate()?)
         }
+        MessageKind::LinkHealth => Message::LinkHealth(body_of(kind, body)?),
     };
     check_finite(&message).map_err(|field| DecodeError::NonFinite { kind, field })?;
+    check_ranges(&message).map_err(|field| DecodeError::InvalidValue { kind, field })?;
     Ok(message)
 }
 
@@ -515,12 +552,37 @@ fn check_finite(message: &Message) -> Result<(), &'static str> {
             all("ee_position_m", &m.ee_position_m)
             // `manipulability` is an Spd2, finite by construction.
         }
-        Message::Heartbeat(_) | Message::OperatorCommand(_) => Ok(()),
+        Message::Heartbeat(_) | Message::OperatorCommand(_) | Message::LinkHealth(_) => Ok(()),
         Message::DeviceJointState(m) => {
             all("q_rad", &m.q_rad)?;
             all("qd_radps", &m.qd_radps)
         }
         Message::DeviceTorque(m) => all("tau_nm", &m.tau_nm),
+    }
+}
+
+/// The first field of `message` whose value is out of its range, by name
+/// (the ranges a well-formed body cannot express on its own).
+fn check_ranges(message: &Message) -> Result<(), &'static str> {
+    match message {
+        Message::LinkHealth(m) => {
+            if m.budget_effective_us < m.budget_configured_us {
+                Err("budget_effective_us")
+            } else if m.budget_max_us < m.budget_effective_us {
+                // Also below the configured budget, since effective >= configured.
+                Err("budget_max_us")
+            } else if m.hold_entries_without_link_fault > m.hold_entries {
+                Err("hold_entries_without_link_fault")
+            } else {
+                Ok(())
+            }
+        }
+        Message::Setpoint(_)
+        | Message::SlaveState(_)
+        | Message::Heartbeat(_)
+        | Message::OperatorCommand(_)
+        | Message::DeviceJointState(_)
+        | Message::DeviceTorque(_) => Ok(()),
     }
 }
 

@@ -42,6 +42,7 @@
 //! | 4   | [`MessageKind::OperatorCommand`] | [`OperatorCommand`] | operator -> master |
 //! | 5   | [`MessageKind::DeviceJointState`] | [`DeviceJointState`] | device -> master |
 //! | 6   | [`MessageKind::DeviceTorque`] | [`DeviceTorque`] | master -> device |
+//! | 7   | [`MessageKind::LinkHealth`] | [`LinkHealth`] | both ways (each station its own) |
 //!
 //! The body lists the struct's fields in declaration order, with no field
 //! names or padding (version 1 uses the postcard format, but no call site
@@ -50,6 +51,7 @@
 //! | field type | encoding |
 //! |------------|----------|
 //! | `u64` | unsigned LEB128 varint, 1 to 10 bytes |
+//! | `u32` | unsigned LEB128 varint, 1 to 5 bytes |
 //! | `f64` | 8 bytes, IEEE 754 little endian; must be finite |
 //! | `bool` | 1 byte, `0` or `1` |
 //! | `[f64; 2]` | 2 × `f64`, no length |
@@ -60,8 +62,9 @@
 //!
 //! [`decode`] is strict: it rejects another version, an unknown tag, a
 //! truncated or over-long input, a malformed body, a joint vector over
-//! capacity, any NaN or infinity, and a matrix that is not SPD, each with
-//! its own [`DecodeError`] variant. It never panics, whatever the bytes.
+//! capacity, any NaN or infinity, a matrix that is not SPD, and an integer
+//! out of its range (a [`LinkHealth`] budget below the configured one), each
+//! with its own [`DecodeError`] variant. It never panics, whatever the bytes.
 //! `tests/wire_format.rs` pins the exact bytes of sample messages.
 //!
 //! # Versioning policy
@@ -92,7 +95,7 @@ pub use crate::codec::{
 };
 pub use crate::joints::{CapacityError, JointVec};
 pub use crate::messages::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, NullSpaceMode, OperatorCommand,
-    Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, LinkHealth, NullSpaceMode,
+    OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
 };
 pub use crate::spd::{Spd2, SpdError};

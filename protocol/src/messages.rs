@@ -288,3 +288,78 @@ pub struct DeviceTorque {
     /// `false`: the device must not apply `tau_nm` (apply zero / brake).
     pub enabled: bool,
 }
+
+/// Both ways (each station publishes its own, at its heartbeat rate): how a
+/// station's link rule copes with the timing noise of its host.
+///
+/// The HOLD budget is the time without a valid peer message after which
+/// the station holds (`watchdog_budget_ms` in its configuration). An
+/// adaptive link rule may lengthen it, within [`budget_max_us`], when the
+/// station measures stalls of its own control loop or of the peer's sends;
+/// the message says so, so that an operator sees a host too noisy for the
+/// configured budget. Every duration is in microseconds, every count since
+/// the station started.
+///
+/// [`decode`](crate::decode) rejects (and [`encode`](crate::encode) refuses)
+/// budgets out of order, `budget_configured_us <= budget_effective_us <=
+/// budget_max_us`, and more HOLD entries without a link fault than HOLD
+/// entries, as [`DecodeError::InvalidValue`](crate::DecodeError::InvalidValue).
+///
+/// [`budget_max_us`]: LinkHealth::budget_max_us
+///
+/// ```
+/// use protocol::{decode, encode_to_vec, LinkHealth, Message, StationRole};
+/// let h = LinkHealth {
+///     role: StationRole::Slave,
+///     seq: 12,
+///     sent_ns: 1_700_000_000_000_000_000,
+///     budget_configured_us: 20_000,
+///     budget_effective_us: 49_000,
+///     budget_max_us: 100_000,
+///     own_stall_max_us: 31_200,
+///     peer_stall_max_us: 27_000,
+///     too_noisy: true,
+///     hold_entries: 3,
+///     hold_entries_without_link_fault: 2,
+///     gaps_coasted: 41,
+/// };
+/// let bytes = encode_to_vec(&Message::from(h)).expect("valid");
+/// assert_eq!(decode(&bytes), Ok(Message::LinkHealth(h)));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkHealth {
+    /// The publishing station.
+    pub role: StationRole,
+    /// Sequence number, incremented per link-health message sent (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch (the sender's wall clock).
+    pub sent_ns: u64,
+    /// The HOLD budget configured (`watchdog_budget_ms`), us.
+    pub budget_configured_us: u32,
+    /// The HOLD budget in force now, us: at least `budget_configured_us`
+    /// (more when the adaptive rule has lengthened it), at most
+    /// `budget_max_us`.
+    pub budget_effective_us: u32,
+    /// The longest the adaptive HOLD budget may grow to, us; at least
+    /// `budget_configured_us` (equal when the budget is not adaptive).
+    pub budget_max_us: u32,
+    /// Largest lateness of this station's own control loop in the noise
+    /// window (the last 60 s), us.
+    pub own_stall_max_us: u32,
+    /// Largest gap between two consecutive peer messages as the peer stamped
+    /// them (their `sent_ns`), in the noise window (the last 60 s), us.
+    pub peer_stall_max_us: u32,
+    /// The host is too noisy for the configured budget: the budget in force
+    /// is longer than the configured one, or the noise measured would need
+    /// more than `budget_max_us`.
+    pub too_noisy: bool,
+    /// Number of HOLD entries since the station started.
+    pub hold_entries: u32,
+    /// Of `hold_entries`, the ones the hosts' own stalls explain (nothing
+    /// was lost on the link); at most `hold_entries`.
+    pub hold_entries_without_link_fault: u32,
+    /// Number of gaps in the peer's messages bridged without a HOLD since the
+    /// station started.
+    pub gaps_coasted: u64,
+}

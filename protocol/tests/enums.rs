@@ -52,6 +52,7 @@ fn small_enums_are_pinned() {
             (4, "operator_command"),
             (5, "device_joint_state"),
             (6, "device_torque"),
+            (7, "link_health"),
         ]
     );
 }

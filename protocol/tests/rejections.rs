@@ -4,9 +4,9 @@ mod common;
 
 use common::jv;
 use protocol::{
-    DecodeError, EncodeError, HEADER_LEN, JointVec, MAX_MESSAGE_LEN, Message, MessageKind,
-    OperatorCommand, PROTOCOL_VERSION, Setpoint, SlaveState, Spd2, decode, decode_as, encode,
-    encode_to_vec,
+    DecodeError, EncodeError, HEADER_LEN, JointVec, LinkHealth, MAX_MESSAGE_LEN, Message,
+    MessageKind, OperatorCommand, PROTOCOL_VERSION, Setpoint, SlaveState, Spd2, StationRole,
+    decode, decode_as, encode, encode_to_vec,
 };
 
 /// A float with a distinctive bit pattern, to find a field in the encoding.
@@ -364,6 +364,172 @@ fn malformed_bodies_are_rejected() {
     );
 }
 
+/// Unsigned LEB128, as the wire writes `u64` and `u32`.
+fn varint(out: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        out.push(u8::try_from(v & 0x7f).expect("7 bits") | 0x80);
+        v >>= 7;
+    }
+    out.push(u8::try_from(v).expect("7 bits"));
+}
+
+/// The bytes of `h` written by hand from the wire layout, whether or not its
+/// values are in range (`encode` refuses those that are not).
+fn link_health_by_hand(h: &LinkHealth) -> Vec<u8> {
+    let mut out = vec![PROTOCOL_VERSION, MessageKind::LinkHealth.tag()];
+    out.push(match h.role {
+        StationRole::Master => 0,
+        StationRole::Slave => 1,
+    });
+    varint(&mut out, h.seq);
+    varint(&mut out, h.sent_ns);
+    for v in [
+        h.budget_configured_us,
+        h.budget_effective_us,
+        h.budget_max_us,
+        h.own_stall_max_us,
+        h.peer_stall_max_us,
+    ] {
+        varint(&mut out, v.into());
+    }
+    out.push(u8::from(h.too_noisy));
+    varint(&mut out, h.hold_entries.into());
+    varint(&mut out, h.hold_entries_without_link_fault.into());
+    varint(&mut out, h.gaps_coasted);
+    out
+}
+
+/// Link-health messages with one value out of range, with the field named
+/// in the error.
+fn invalid_link_healths() -> Vec<(&'static str, LinkHealth)> {
+    let ok = common::link_health_noisy();
+    vec![
+        // The budget in force below the configured one.
+        (
+            "budget_effective_us",
+            LinkHealth {
+                budget_effective_us: ok.budget_configured_us - 1,
+                ..ok
+            },
+        ),
+        (
+            "budget_effective_us",
+            LinkHealth {
+                budget_effective_us: 0,
+                too_noisy: false,
+                ..ok
+            },
+        ),
+        // The most the budget may grow to below the configured one...
+        (
+            "budget_max_us",
+            LinkHealth {
+                budget_max_us: ok.budget_configured_us - 1,
+                budget_effective_us: ok.budget_configured_us,
+                ..ok
+            },
+        ),
+        // ... or below the budget in force.
+        (
+            "budget_max_us",
+            LinkHealth {
+                budget_max_us: ok.budget_effective_us - 1,
+                ..ok
+            },
+        ),
+        // More HOLD entries the hosts explain than HOLD entries.
+        (
+            "hold_entries_without_link_fault",
+            LinkHealth {
+                hold_entries_without_link_fault: ok.hold_entries + 1,
+                ..ok
+            },
+        ),
+    ]
+}
+
+#[test]
+fn link_health_by_hand_matches_the_encoder() {
+    let ok = common::link_health_noisy();
+    let edge = LinkHealth {
+        role: StationRole::Master,
+        seq: u64::MAX,
+        sent_ns: 0,
+        budget_configured_us: 0,
+        budget_effective_us: u32::MAX,
+        budget_max_us: u32::MAX,
+        own_stall_max_us: u32::MAX,
+        peer_stall_max_us: 127,
+        too_noisy: false,
+        hold_entries: u32::MAX,
+        hold_entries_without_link_fault: u32::MAX,
+        gaps_coasted: 128,
+    };
+    for h in [ok, edge] {
+        assert_eq!(link_health_by_hand(&h), bytes_of(&h.into()), "{h:?}");
+    }
+}
+
+#[test]
+fn link_health_budgets_out_of_order_are_rejected() {
+    for (field, h) in invalid_link_healths() {
+        let kind = MessageKind::LinkHealth;
+        assert_eq!(
+            decode(&link_health_by_hand(&h)),
+            Err(DecodeError::InvalidValue { kind, field }),
+            "{h:?}"
+        );
+        assert_eq!(
+            encode_to_vec(&h.into()),
+            Err(EncodeError::InvalidValue { kind, field }),
+            "{h:?}"
+        );
+        let mut buf = [0u8; MAX_MESSAGE_LEN];
+        assert_eq!(
+            encode(&h.into(), &mut buf),
+            Err(EncodeError::InvalidValue { kind, field })
+        );
+    }
+    // Equal budgets (a station whose budget is not adaptive) are valid.
+    let flat = LinkHealth {
+        budget_effective_us: 20_000,
+        budget_max_us: 20_000,
+        too_noisy: false,
+        hold_entries_without_link_fault: 3,
+        ..common::link_health_noisy()
+    };
+    assert_eq!(decode(&link_health_by_hand(&flat)), Ok(flat.into()));
+}
+
+#[test]
+fn malformed_link_health_bodies_are_rejected() {
+    let ok = link_health_by_hand(&common::link_health_noisy());
+    let malformed = DecodeError::Malformed {
+        kind: MessageKind::LinkHealth,
+    };
+    // Role 2 does not exist.
+    let mut bytes = ok.clone();
+    bytes[2] = 2;
+    assert_eq!(decode(&bytes), Err(malformed), "role");
+    // `too_noisy` = 2 (bools are 0 or 1); it is the fourth byte from the end.
+    let mut bytes = ok.clone();
+    let n = bytes.len();
+    assert_eq!(bytes[n - 4], 1);
+    bytes[n - 4] = 2;
+    assert_eq!(decode(&bytes), Err(malformed), "too_noisy");
+    // `budget_configured_us` holding 2^32 (a valid u64 varint, too large for
+    // a u32) instead of 20000 (a0 9c 01), the rest unchanged.
+    let h = common::link_health_noisy();
+    let mut bytes = vec![PROTOCOL_VERSION, MessageKind::LinkHealth.tag(), 1];
+    varint(&mut bytes, h.seq);
+    varint(&mut bytes, h.sent_ns);
+    let at = bytes.len();
+    assert_eq!(ok[at..at + 3], [0xa0, 0x9c, 0x01]);
+    varint(&mut bytes, 1u64 << 32);
+    bytes.extend_from_slice(&ok[at + 3..]);
+    assert_eq!(decode(&bytes), Err(malformed), "u32 overflow");
+}
+
 #[test]
 fn decode_as_checks_the_kind() {
     let bytes = bytes_of(&common::setpoint().into());
@@ -421,7 +587,21 @@ fn largest_messages_fit_max_message_len() {
     t.seq = u64::MAX;
     t.sent_ns = u64::MAX;
     t.tau_nm = full;
-    for m in [st.into(), d.into(), t.into()] {
+    let h = LinkHealth {
+        role: StationRole::Slave,
+        seq: u64::MAX,
+        sent_ns: u64::MAX,
+        budget_configured_us: u32::MAX,
+        budget_effective_us: u32::MAX,
+        budget_max_us: u32::MAX,
+        own_stall_max_us: u32::MAX,
+        peer_stall_max_us: u32::MAX,
+        too_noisy: true,
+        hold_entries: u32::MAX,
+        hold_entries_without_link_fault: u32::MAX,
+        gaps_coasted: u64::MAX,
+    };
+    for m in [st.into(), d.into(), t.into(), h.into()] {
         let mut buf = [0u8; MAX_MESSAGE_LEN];
         let n = encode(&m, &mut buf).expect("fits MAX_MESSAGE_LEN");
         assert!(n > HEADER_LEN);

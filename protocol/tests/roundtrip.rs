@@ -5,9 +5,9 @@ mod common;
 
 use proptest::prelude::*;
 use protocol::{
-    DecodeError, DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, MAX_MESSAGE_LEN,
-    Message, NullSpaceMode, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
-    decode, encode, encode_to_vec,
+    DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat, JointVec,
+    LinkHealth, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceMode, OperatorCommand, Setpoint,
+    SlaveState, Spd2, StationRole, TeleopState, decode, encode, encode_to_vec,
 };
 
 fn finite() -> impl Strategy<Value = f64> {
@@ -137,6 +137,64 @@ fn device_torque() -> impl Strategy<Value = DeviceTorque> {
     )
 }
 
+/// A valid link health: `configured <= effective <= max` (equal values
+/// included, as sorted triples), and no more HOLD entries without a link
+/// fault than HOLD entries.
+fn link_health() -> impl Strategy<Value = LinkHealth> {
+    (
+        (
+            prop::sample::select(StationRole::ALL),
+            any::<u64>(),
+            any::<u64>(),
+            budgets(),
+        ),
+        (
+            any::<u32>(),
+            any::<u32>(),
+            any::<bool>(),
+            any::<[u32; 2]>(),
+            any::<u64>(),
+        ),
+    )
+        .prop_map(
+            |(
+                (role, seq, sent_ns, [budget_configured_us, budget_effective_us, budget_max_us]),
+                (own_stall_max_us, peer_stall_max_us, too_noisy, mut holds, gaps_coasted),
+            )| {
+                holds.sort_unstable();
+                LinkHealth {
+                    role,
+                    seq,
+                    sent_ns,
+                    budget_configured_us,
+                    budget_effective_us,
+                    budget_max_us,
+                    own_stall_max_us,
+                    peer_stall_max_us,
+                    too_noisy,
+                    hold_entries: holds[1],
+                    hold_entries_without_link_fault: holds[0],
+                    gaps_coasted,
+                }
+            },
+        )
+}
+
+/// Three budgets in order, often equal (a non-adaptive station sends three
+/// equal ones), sometimes at the ends of the `u32` range.
+fn budgets() -> impl Strategy<Value = [u32; 3]> {
+    let budget = prop_oneof![
+        3 => any::<u32>(),
+        1 => Just(0u32),
+        1 => Just(20_000u32),
+        1 => Just(u32::MAX),
+    ];
+    [budget.clone(), budget.clone(), budget].prop_map(|mut b| {
+        b.sort_unstable();
+        b
+    })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
         setpoint().prop_map(Message::from),
@@ -145,6 +203,7 @@ fn message() -> impl Strategy<Value = Message> {
         command().prop_map(Message::from),
         device_joint_state().prop_map(Message::from),
         device_torque().prop_map(Message::from),
+        link_health().prop_map(Message::from),
     ]
 }
 
@@ -180,6 +239,37 @@ proptest! {
         prop_assert_eq!(
             decode(&bytes),
             Err(DecodeError::TrailingBytes { kind: m.kind(), extra: extra.len() })
+        );
+    }
+
+    #[test]
+    fn link_health_budgets_out_of_order_are_never_sent(
+        h in link_health(),
+        which in 0usize..3,
+        by in 1u32..=u32::MAX,
+    ) {
+        let mut bad = h;
+        let field = match which {
+            0 if h.budget_configured_us > 0 => {
+                bad.budget_effective_us = h.budget_configured_us.saturating_sub(by);
+                "budget_effective_us"
+            }
+            1 if h.budget_configured_us > 0 => {
+                // Below the configured budget (and so below the effective one).
+                bad.budget_max_us = h.budget_configured_us.saturating_sub(by);
+                "budget_max_us"
+            }
+            _ if h.hold_entries_without_link_fault < u32::MAX => {
+                bad.hold_entries = h.hold_entries_without_link_fault;
+                bad.hold_entries_without_link_fault =
+                    h.hold_entries_without_link_fault.saturating_add(by);
+                "hold_entries_without_link_fault"
+            }
+            _ => return Ok(()),
+        };
+        prop_assert_eq!(
+            encode_to_vec(&bad.into()),
+            Err(EncodeError::InvalidValue { kind: MessageKind::LinkHealth, field })
         );
     }
 

@@ -6,8 +6,8 @@
 //! docs), not that the vector needs updating. Only *add* vectors here, for
 //! new variants or new message kinds.
 //!
-//! Layout reminder: `[version][kind]` then the fields in order; u64 as
-//! LEB128 varints, f64 as 8 bytes little endian, joint vectors as a varint
+//! Layout reminder: `[version][kind]` then the fields in order; u64 and u32
+//! as LEB128 varints, f64 as 8 bytes little endian, joint vectors as a varint
 //! length then the values, enums as a varint variant index, `Option` as a
 //! `0`/`1` byte.
 
@@ -53,6 +53,15 @@ const VECTORS: &[(&str, &str)] = &[
     (
         "device_torque",
         "0106e907d59ed4ece39fe7cb1704000000000000e03f000000000000e0bf0000000000000000000000000000004000",
+    ),
+    (
+        "link_health_noisy",
+        // 01 07 | role=slave(1) | seq=12 (0c) | sent_ns varint (9 bytes, as in `setpoint`)
+        // | budget_configured_us=20000 (a0 9c 01) | budget_effective_us=49000 (e8 fe 02)
+        // | budget_max_us=100000 (a0 8d 06) | own_stall_max_us=31200 (e0 f3 01)
+        // | peer_stall_max_us=27000 (f8 d2 01) | too_noisy=1 | hold_entries=3
+        // | hold_entries_without_link_fault=2 | gaps_coasted=41 (29)
+        "0107010c8080a8b1e39fe7cb17a09c01e8fe02a08d06e0f301f8d20101030229",
     ),
 ];
 

@@ -3,8 +3,8 @@
 #![allow(dead_code)]
 
 use protocol::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, Message, NullSpaceMode,
-    OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, LinkHealth, Message,
+    NullSpaceMode, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
 };
 
 /// A joint vector from a slice that is known to fit.
@@ -90,6 +90,26 @@ pub fn device_torque() -> DeviceTorque {
     }
 }
 
+/// A slave on a noisy host: the 20 ms HOLD budget lengthened to 49 ms (at
+/// most 100 ms) after its own loop stalled up to 31.2 ms and the master's
+/// sends came up to 27 ms apart.
+pub fn link_health_noisy() -> LinkHealth {
+    LinkHealth {
+        role: StationRole::Slave,
+        seq: 12,
+        sent_ns: 1_700_000_000_000_000_000,
+        budget_configured_us: 20_000,
+        budget_effective_us: 49_000,
+        budget_max_us: 100_000,
+        own_stall_max_us: 31_200,
+        peer_stall_max_us: 27_000,
+        too_noisy: true,
+        hold_entries: 3,
+        hold_entries_without_link_fault: 2,
+        gaps_coasted: 41,
+    }
+}
+
 /// One named sample of every message kind (and every operator command).
 pub fn samples() -> Vec<(&'static str, Message)> {
     vec![
@@ -117,5 +137,6 @@ pub fn samples() -> Vec<(&'static str, Message)> {
         ),
         ("device_joint_state", device_joint_state().into()),
         ("device_torque", device_torque().into()),
+        ("link_health_noisy", link_health_noisy().into()),
     ]
 }
