@@ -15,6 +15,11 @@
 //! | `teleop/<rig>/master/device/torque`      | [`DeviceTorque`](crate::DeviceTorque) | master station  | hardware driver  | [`device_torque`]             |
 //! | `teleop/<rig>/alive/master`              | liveliness token (no payload)    | master station       | slave station    | [`alive_master`]              |
 //! | `teleop/<rig>/alive/slave`               | liveliness token (no payload)    | slave station        | master station   | [`alive_slave`]               |
+//! | `teleop/<rig>/health/master`             | [`LinkHealth`](crate::LinkHealth) | master station      | operator UI (`teleop-ctl watch`) | [`link_health`] |
+//! | `teleop/<rig>/health/slave`              | [`LinkHealth`](crate::LinkHealth) | slave station       | operator UI (`teleop-ctl watch`) | [`link_health`] |
+//!
+//! Subscribers of both stations' link health use [`link_health_any`]
+//! (`teleop/<rig>/health/*`).
 //!
 //! Every payload is one message encoded with [`encode`](crate::encode) and
 //! read with [`decode`](crate::decode) (or [`decode_as`](crate::decode_as)).
@@ -200,6 +205,10 @@ pub enum Topic {
     AliveMaster,
     /// Liveliness token `teleop/<rig>/alive/slave`.
     AliveSlave,
+    /// `teleop/<rig>/health/master`.
+    MasterLinkHealth,
+    /// `teleop/<rig>/health/slave`.
+    SlaveLinkHealth,
 }
 
 impl Topic {
@@ -214,6 +223,8 @@ impl Topic {
         Topic::DeviceTorque,
         Topic::AliveMaster,
         Topic::AliveSlave,
+        Topic::MasterLinkHealth,
+        Topic::SlaveLinkHealth,
     ];
 
     /// The key without the `teleop/<rig>/` prefix.
@@ -233,6 +244,8 @@ impl Topic {
             Topic::DeviceTorque => "master/device/torque",
             Topic::AliveMaster => "alive/master",
             Topic::AliveSlave => "alive/slave",
+            Topic::MasterLinkHealth => "health/master",
+            Topic::SlaveLinkHealth => "health/slave",
         }
     }
 
@@ -263,6 +276,7 @@ impl Topic {
             Topic::OperatorCommand => Some(MessageKind::OperatorCommand),
             Topic::DeviceJointState => Some(MessageKind::DeviceJointState),
             Topic::DeviceTorque => Some(MessageKind::DeviceTorque),
+            Topic::MasterLinkHealth | Topic::SlaveLinkHealth => Some(MessageKind::LinkHealth),
             Topic::AliveMaster | Topic::AliveSlave => None,
         }
     }
@@ -426,6 +440,36 @@ pub fn alive_any(rig: &Rig) -> String {
 /// `teleop/*/alive/*`: matches every station of every rig on the network.
 pub const ALIVE_ALL_RIGS: &str = "teleop/*/alive/*";
 
+/// `teleop/<rig>/health/<role>`: the [`LinkHealth`](crate::LinkHealth) of
+/// the station with `role` (`master` or `slave`), which that station
+/// publishes.
+///
+/// ```
+/// use protocol::{keys, StationRole};
+/// let rig = keys::Rig::default();
+/// assert_eq!(keys::link_health(&rig, StationRole::Master), "teleop/default/health/master");
+/// assert_eq!(keys::link_health(&rig, StationRole::Slave), "teleop/default/health/slave");
+/// ```
+#[must_use]
+pub fn link_health(rig: &Rig, role: StationRole) -> String {
+    match role {
+        StationRole::Master => Topic::MasterLinkHealth.key(rig),
+        StationRole::Slave => Topic::SlaveLinkHealth.key(rig),
+    }
+}
+
+/// `teleop/<rig>/health/*`: matches both stations' [`link_health`] keys of
+/// one rig (for a subscriber; the publisher is in the message's `role`).
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::link_health_any(&rig), "teleop/default/health/*");
+/// ```
+#[must_use]
+pub fn link_health_any(rig: &Rig) -> String {
+    format!("{ROOT}/{}/health/*", rig.as_str())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -438,6 +482,64 @@ mod tests {
             let key = t.key(&rig);
             assert!(key.starts_with("teleop/r/"), "{key}");
             assert!(seen.insert(key));
+        }
+    }
+
+    /// Whether `key` matches `expr`, where a `*` chunk of `expr` stands for
+    /// exactly one chunk (the only wildcard this module uses).
+    fn matches(expr: &str, key: &str) -> bool {
+        let (e, k): (Vec<&str>, Vec<&str>) = (expr.split('/').collect(), key.split('/').collect());
+        e.len() == k.len() && e.iter().zip(&k).all(|(e, k)| *e == "*" || e == k)
+    }
+
+    #[test]
+    fn link_health_keys_are_the_health_topics() {
+        let rig = Rig::new("r").expect("valid");
+        assert_eq!(
+            link_health(&rig, StationRole::Master),
+            Topic::MasterLinkHealth.key(&rig)
+        );
+        assert_eq!(
+            link_health(&rig, StationRole::Slave),
+            Topic::SlaveLinkHealth.key(&rig)
+        );
+        assert_eq!(
+            link_health(&rig, StationRole::Slave),
+            "teleop/r/health/slave"
+        );
+        for t in [Topic::MasterLinkHealth, Topic::SlaveLinkHealth] {
+            assert_eq!(t.message_kind(), Some(MessageKind::LinkHealth));
+            assert!(!t.is_liveliness());
+        }
+    }
+
+    #[test]
+    fn wildcards_match_exactly_their_own_topics() {
+        let rig = Rig::new("r").expect("valid");
+        let other = Rig::new("r2").expect("valid");
+        let health = [Topic::MasterLinkHealth, Topic::SlaveLinkHealth];
+        let alive = [Topic::AliveMaster, Topic::AliveSlave];
+        for t in Topic::ALL {
+            let key = t.key(&rig);
+            assert_eq!(
+                matches(&link_health_any(&rig), &key),
+                health.contains(t),
+                "{key}"
+            );
+            assert_eq!(matches(&alive_any(&rig), &key), alive.contains(t), "{key}");
+            assert_eq!(matches(ALIVE_ALL_RIGS, &key), alive.contains(t), "{key}");
+            assert!(!matches(&link_health_any(&other), &key), "{key}");
+            assert!(!matches(&alive_any(&other), &key), "{key}");
+        }
+    }
+
+    #[test]
+    fn every_message_kind_has_a_topic() {
+        for kind in MessageKind::ALL {
+            assert!(
+                Topic::ALL.iter().any(|t| t.message_kind() == Some(*kind)),
+                "no topic carries {kind}"
+            );
         }
     }
 
