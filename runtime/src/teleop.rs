@@ -248,6 +248,16 @@ pub enum TeleopConfigError {
     /// The transition log needs room for at least one entry.
     #[error("transition log capacity must be at least 1")]
     ZeroLogCapacity,
+    /// The adaptive budget's ceiling is below the configured budget.
+    #[error(
+        "`link_rule.budget_max_ms` ({budget_max_ms}) must be finite and >= `watchdog_budget_ms` ({budget_ms})"
+    )]
+    BudgetMaxBelowBudget {
+        /// The configured budget, ms.
+        budget_ms: f64,
+        /// The rejected ceiling, ms.
+        budget_max_ms: f64,
+    },
 }
 
 /// Everything the state machine looks at on one tick. Commands are edges (true on the tick
