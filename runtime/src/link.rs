@@ -505,6 +505,147 @@ impl LinkMonitor {
     }
 }
 
+/// What a station tells the others about one link and its host's noise (plain data, copied
+/// from the control thread to the heartbeat task; see [`protocol::LinkHealth`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkHealthSnapshot {
+    /// Configured budget, s.
+    pub budget_configured_s: f64,
+    /// Budget in force, s.
+    pub budget_s: f64,
+    /// Ceiling of the adaptive budget, s.
+    pub budget_max_s: f64,
+    /// Largest own loop stall in the noise window, s.
+    pub own_stall_s: f64,
+    /// Largest peer stall in the noise window, s.
+    pub peer_stall_s: f64,
+    /// The host is too noisy for the configured budget.
+    pub too_noisy: bool,
+    /// HOLD entries so far.
+    pub hold_entries: u64,
+    /// Of those, the ones no link fault caused.
+    pub hold_entries_without_link_fault: u64,
+    /// Gaps coasted without a HOLD.
+    pub gaps_coasted: u64,
+}
+
+fn us(s: f64) -> u32 {
+    (s * 1e6).round().clamp(0.0, f64::from(u32::MAX)) as u32
+}
+
+impl LinkHealthSnapshot {
+    /// The wire message for `role`.
+    #[must_use]
+    pub fn to_wire(
+        &self,
+        role: protocol::StationRole,
+        seq: u64,
+        sent_ns: u64,
+    ) -> protocol::LinkHealth {
+        let configured = us(self.budget_configured_s);
+        let max = us(self.budget_max_s).max(configured);
+        let hold_entries = u32::try_from(self.hold_entries).unwrap_or(u32::MAX);
+        protocol::LinkHealth {
+            role,
+            seq,
+            sent_ns,
+            budget_configured_us: configured,
+            budget_effective_us: us(self.budget_s).clamp(configured, max),
+            budget_max_us: max,
+            own_stall_max_us: us(self.own_stall_s),
+            peer_stall_max_us: us(self.peer_stall_s),
+            too_noisy: self.too_noisy,
+            hold_entries,
+            hold_entries_without_link_fault: u32::try_from(self.hold_entries_without_link_fault)
+                .unwrap_or(u32::MAX)
+                .min(hold_entries),
+            gaps_coasted: self.gaps_coasted,
+        }
+    }
+}
+
+impl LinkMonitor {
+    /// The snapshot of this link, with the station's HOLD counts.
+    #[must_use]
+    pub fn snapshot(&self, hold_entries: u64, hold_without_link_fault: u64) -> LinkHealthSnapshot {
+        LinkHealthSnapshot {
+            budget_configured_s: self.rule.budget_s,
+            budget_s: self.budget_s(),
+            budget_max_s: if self.rule.adaptive {
+                self.rule.budget_max_s
+            } else {
+                self.rule.budget_s
+            },
+            own_stall_s: self.own.max(),
+            peer_stall_s: self.peer.max(),
+            too_noisy: self.too_noisy(),
+            hold_entries,
+            hold_entries_without_link_fault: hold_without_link_fault,
+            gaps_coasted: self.stats.gaps_coasted,
+        }
+    }
+}
+
+/// Says once, clearly, when the host becomes too noisy for the configured budget and when it
+/// is quiet again: feed it snapshots (e.g. at the heartbeat rate), log what it returns. After
+/// a notice, the next one waits at least [`NoiseNotice::MIN_INTERVAL_S`], so a host on the edge
+/// does not fill the log.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NoiseNotice {
+    noisy: bool,
+    last_notice_s: Option<f64>,
+}
+
+impl NoiseNotice {
+    /// Least time between two notices, s.
+    pub const MIN_INTERVAL_S: f64 = 60.0;
+
+    /// A notice for the log if the host's noise state changed at `now_s`; `peer` names the
+    /// peer (e.g. "master") in the text.
+    pub fn update(
+        &mut self,
+        now_s: f64,
+        snapshot: &LinkHealthSnapshot,
+        peer: &str,
+    ) -> Option<String> {
+        if snapshot.too_noisy == self.noisy {
+            return None;
+        }
+        if self
+            .last_notice_s
+            .is_some_and(|t| now_s - t < Self::MIN_INTERVAL_S)
+        {
+            return None;
+        }
+        self.noisy = snapshot.too_noisy;
+        self.last_notice_s = Some(now_s);
+        let ms = |s: f64| s * 1e3;
+        Some(if snapshot.too_noisy {
+            let what = if snapshot.budget_s > snapshot.budget_configured_s {
+                format!(
+                    "HOLD budget raised to {:.0} ms (adaptive, at most {:.0} ms)",
+                    ms(snapshot.budget_s),
+                    ms(snapshot.budget_max_s)
+                )
+            } else {
+                "HOLD budget kept (not adaptive): brief gaps will cost a HOLD".to_owned()
+            };
+            format!(
+                "host too noisy for the {:.0} ms HOLD budget: this station's loop stalled up to \
+                 {:.1} ms and the {peer}'s messages came up to {:.1} ms apart in the last 60 s; {what}",
+                ms(snapshot.budget_configured_s),
+                ms(snapshot.own_stall_s),
+                ms(snapshot.peer_stall_s),
+            )
+        } else {
+            format!(
+                "host quiet again: HOLD budget back to {:.0} ms",
+                ms(snapshot.budget_configured_s)
+            )
+        })
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -800,5 +941,60 @@ mod tests {
         assert_eq!(w.max(), 0.0);
         w.record(f64::NAN, 1.0);
         assert_eq!(w.max(), 0.0);
+    }
+
+    #[test]
+    fn snapshot_goes_on_the_wire_in_range() {
+        let mut link = LinkMonitor::new(rule(true));
+        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let t = t + 0.030;
+        link.feed(t, seq, (t * 1e9) as u64);
+        link.check(t);
+        let snap = link.snapshot(3, 5);
+        let wire = snap.to_wire(protocol::StationRole::Slave, 7, 9);
+        assert_eq!(wire.budget_configured_us, 20_000);
+        assert!(wire.budget_effective_us > 40_000 && wire.budget_effective_us <= 100_000);
+        assert_eq!(wire.budget_max_us, 100_000);
+        assert!(wire.too_noisy);
+        assert_eq!(wire.hold_entries_without_link_fault, 3); // clamped to the entries
+        protocol::encode_to_vec(&protocol::Message::LinkHealth(wire)).unwrap();
+    }
+
+    #[test]
+    fn noise_notice_speaks_once_per_change_and_not_too_often() {
+        let mut n = NoiseNotice::default();
+        let quiet = LinkHealthSnapshot {
+            budget_configured_s: 0.020,
+            budget_s: 0.020,
+            budget_max_s: 0.100,
+            ..LinkHealthSnapshot::default()
+        };
+        let noisy = LinkHealthSnapshot {
+            budget_s: 0.049,
+            own_stall_s: 0.0312,
+            peer_stall_s: 0.027,
+            too_noisy: true,
+            ..quiet
+        };
+        assert_eq!(n.update(0.0, &quiet, "master"), None);
+        let text = n.update(1.0, &noisy, "master").unwrap();
+        assert_eq!(
+            text,
+            "host too noisy for the 20 ms HOLD budget: this station's loop stalled up to 31.2 ms \
+             and the master's messages came up to 27.0 ms apart in the last 60 s; HOLD budget \
+             raised to 49 ms (adaptive, at most 100 ms)"
+        );
+        assert_eq!(n.update(2.0, &noisy, "master"), None);
+        // Quiet again 10 s later: held back until a minute has passed.
+        assert_eq!(n.update(11.0, &quiet, "master"), None);
+        assert_eq!(
+            n.update(61.0, &quiet, "master").as_deref(),
+            Some("host quiet again: HOLD budget back to 20 ms")
+        );
+        let fixed = LinkHealthSnapshot {
+            budget_s: 0.020,
+            ..noisy
+        };
+        assert!(n.update(200.0, &fixed, "slave").unwrap().contains("not adaptive"));
     }
 }

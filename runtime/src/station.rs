@@ -11,6 +11,7 @@ use protocol::DecodeError;
 use serde::{Deserialize, Serialize};
 
 use crate::handover::RingReceiver;
+use crate::link::{LinkHealthSnapshot, LinkRuleStats, NoiseNotice};
 use crate::outbox::PublisherSettings;
 use crate::rt::StopFlag;
 use crate::stats::Percentiles;
@@ -527,6 +528,76 @@ pub fn write_transitions(text: &mut String, final_state: TeleopState, transition
             t.t_s, t.from, t.to, t.reason
         );
     }
+}
+
+/// The heartbeat task's side of the link rule: turns the control thread's
+/// [`LinkHealthSnapshot`]s into [`protocol::LinkHealth`] messages and says once, in the log,
+/// when the host becomes too noisy for the configured budget and when it is quiet again.
+#[derive(Debug, Clone)]
+pub struct LinkHealthReporter {
+    role: protocol::StationRole,
+    peer: &'static str,
+    seq: u64,
+    notice: NoiseNotice,
+    start: Instant,
+}
+
+impl LinkHealthReporter {
+    /// A reporter for the station `role`, whose peer is called `peer` in the log.
+    #[must_use]
+    pub fn new(role: protocol::StationRole, peer: &'static str) -> Self {
+        Self {
+            role,
+            peer,
+            seq: 0,
+            notice: NoiseNotice::default(),
+            start: Instant::now(),
+        }
+    }
+
+    /// Logs a notice if the noise state changed, and returns the encoded message to put.
+    pub fn report(&mut self, snapshot: &LinkHealthSnapshot, sent_ns: u64) -> Option<Vec<u8>> {
+        if let Some(text) =
+            self.notice
+                .update(self.start.elapsed().as_secs_f64(), snapshot, self.peer)
+        {
+            if snapshot.too_noisy {
+                tracing::warn!("{text}");
+            } else {
+                tracing::info!("{text}");
+            }
+        }
+        self.seq += 1;
+        let msg = protocol::Message::LinkHealth(snapshot.to_wire(self.role, self.seq, sent_ns));
+        protocol::encode_to_vec(&msg).ok()
+    }
+}
+
+/// The summary's line about the link rule, e.g. `link rule budget 20 ms (in force 20-49 ms,
+/// adaptive up to 100 ms); host too noisy for 12.3 s; stalls: own 31.2 ms, master 27.0 ms;
+/// 41 gaps coasted (longest 18.2 ms)`.
+pub fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &str) {
+    use std::fmt::Write as _;
+    let adapt = if stats.adaptive {
+        format!("adaptive up to {:.0} ms", stats.budget_max_ms)
+    } else {
+        "fixed".to_owned()
+    };
+    let noisy = if stats.too_noisy {
+        format!("host too noisy for the budget during {:.1} s", stats.too_noisy_s)
+    } else {
+        "host quiet enough for the budget".to_owned()
+    };
+    let _ = writeln!(
+        text,
+        "link rule budget {:.0} ms (in force up to {:.0} ms, {adapt}); {noisy}; stalls: own {:.1} ms, {peer} {:.1} ms; {} gaps coasted (longest {:.1} ms)",
+        stats.budget_ms,
+        stats.budget_ms_max_used,
+        stats.own_stall_ms_max,
+        stats.peer_stall_ms_max,
+        stats.gaps_coasted,
+        stats.coast_ms_max,
+    );
 }
 
 #[cfg(test)]

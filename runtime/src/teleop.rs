@@ -11,6 +11,9 @@
 //!    |  | disengage (any         |   | link stale / lost                 | link stale / lost
 //!    |  |  non-fault state)      |   v                                   v
 //!    |  |                        +-- HOLD <-------------------------------+
+//!    |  |                        ^                                       |
+//!    |  |                        +--------- gap_realign -----------------+
+//!    |  |         (a brief gap, coasted, ended with the target beyond the tolerance)
 //!    |  |   link restored: back to ALIGNING, never straight to ENABLED
 //!    |  |
 //!    |  +-- fault reset (conditions cleared) -- FAULT <-- tracking error / limit / non-finite,
@@ -114,6 +117,9 @@ pub enum TransitionReason {
     FaultReset,
     /// The peer station reports FAULT (e.g. the master sees the slave's state in FAULT).
     PeerFault,
+    /// A brief gap in the link ended with the target beyond the alignment tolerance: back
+    /// to ALIGNING instead of a jump (rule 5 of [`crate::link`]).
+    GapRealign,
 }
 
 impl TransitionReason {
@@ -132,6 +138,7 @@ impl TransitionReason {
             Self::NonFiniteData => "non_finite_data",
             Self::FaultReset => "fault_reset",
             Self::PeerFault => "peer_fault",
+            Self::GapRealign => "gap_realign",
         }
     }
 
@@ -284,6 +291,9 @@ pub struct TeleopInput {
     pub non_finite: bool,
     /// The peer station reports FAULT (a level: true for as long as it does).
     pub peer_fault: bool,
+    /// A gap in the link ended with the target beyond the alignment tolerance (an edge): from
+    /// ENABLED, back to ALIGNING.
+    pub realign: bool,
 }
 
 impl Default for TeleopInput {
@@ -300,6 +310,7 @@ impl Default for TeleopInput {
             limit_violation: false,
             non_finite: false,
             peer_fault: false,
+            realign: false,
         }
     }
 }
@@ -543,7 +554,7 @@ impl TeleopMachine {
                 S::Aligning => (!input.clutch_pressed
                     && input.alignment_error_m <= self.config.align_tolerance_m)
                     .then_some((S::Enabled, R::Aligned)),
-                S::Enabled => None,
+                S::Enabled => input.realign.then_some((S::Aligning, R::GapRealign)),
             }
         };
         let (to, reason) = next?;
@@ -884,6 +895,7 @@ mod tests {
             R::NonFiniteData,
             R::FaultReset,
             R::PeerFault,
+            R::GapRealign,
         ] {
             assert_eq!(
                 serde_json::to_value(r).unwrap(),
@@ -976,6 +988,40 @@ mod tests {
             assert_eq!(t.to, S::Enabled);
             assert_eq!(m.hold_reason(), None);
         }
+    }
+
+    #[test]
+    fn gap_realign_goes_back_to_aligning_from_enabled_only() {
+        let mut m = engaged_enabled();
+        let realign = TeleopInput {
+            realign: true,
+            ..input()
+        };
+        let t = m.step(1.0, &realign).unwrap();
+        assert_eq!(
+            (t.from, t.to, t.reason),
+            (S::Enabled, S::Aligning, R::GapRealign)
+        );
+        // Ignored outside ENABLED; ALIGNING ends as usual.
+        assert_eq!(
+            m.step(1.1, &TeleopInput {
+                alignment_error_m: 1.0,
+                ..realign
+            }),
+            None
+        );
+        assert_eq!(m.step(1.2, &input()).map(|t| t.to), Some(S::Enabled));
+        // A stale link wins over a realign.
+        let t = m
+            .step(
+                1.3,
+                &TeleopInput {
+                    link: LinkStatus::Stale,
+                    ..realign
+                },
+            )
+            .unwrap();
+        assert_eq!(t.to, S::Hold);
     }
 
     #[test]

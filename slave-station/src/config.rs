@@ -4,6 +4,7 @@
 //! the names. `slave-station --print-default-config` prints this file with its defaults.
 
 use serde::{Deserialize, Serialize};
+use station_runtime::link::{LinkRule, LinkRuleSettings};
 use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::{PhaseLock, PhaseLockError, RtSettings};
 use station_runtime::teleop::TeleopConfig;
@@ -28,8 +29,12 @@ pub struct SlaveConfig {
     /// Heartbeat rate, Hz.
     pub heartbeat_hz: f64,
     /// HOLD at most this long after the last valid setpoint, ms (the watchdog's budget; the
-    /// timeout is the budget minus two control periods, so detection lands inside it).
+    /// timeout is the budget minus two control periods, so detection lands inside it). Gaps
+    /// shorter than this are coasted: the last valid setpoint is held, without a HOLD.
     pub watchdog_budget_ms: f64,
+    /// How far the HOLD budget may follow the host's measured stalls (`adaptive`, at most
+    /// `budget_max_ms`); see `station_runtime::link`.
+    pub link_rule: LinkRuleSettings,
     /// Top speed of the commanded pose while ALIGNING, m/s.
     pub align_speed_mps: f64,
     /// Initial end-effector position of the simulated slave, m (the paper's start point).
@@ -65,6 +70,7 @@ impl Default for SlaveConfig {
             record_decimation: 1,
             heartbeat_hz: 10.0,
             watchdog_budget_ms: 20.0,
+            link_rule: LinkRuleSettings::default(),
             align_speed_mps: 0.05,
             initial_ee_m: [0.48, -0.35],
             plant_substeps: 2,
@@ -79,9 +85,7 @@ impl Default for SlaveConfig {
 }
 
 pub use station_runtime::station::ConfigError;
-use station_runtime::station::{
-    positive, validate_rig_and_rate, validate_shared_settings, watchdog_timeout_s,
-};
+use station_runtime::station::{positive, validate_rig_and_rate, validate_shared_settings};
 
 impl SlaveConfig {
     /// Checks every value; the watchdog budget must exceed two control periods.
@@ -118,6 +122,12 @@ impl SlaveConfig {
                 why: "must be finite".into(),
             });
         }
+        LinkRule::new(self.watchdog_budget_ms, self.link_rule, self.rate_hz).map_err(|e| {
+            ConfigError {
+                field: "link_rule",
+                why: e.to_string(),
+            }
+        })?;
         validate_shared_settings(
             self.rate_hz,
             self.watchdog_budget_ms,
@@ -135,12 +145,6 @@ impl SlaveConfig {
         let period_ns = 1_000_000_000 / u64::from(self.rate_hz);
         let wait_ns = ((self.phase_lock_wait_us * 1e3) as u64).min(period_ns / 4);
         PhaseLock::new(period_ns, wait_ns).map(Some)
-    }
-
-    /// Watchdog timeout, s: the budget minus two control periods.
-    #[must_use]
-    pub fn watchdog_timeout_s(&self) -> f64 {
-        watchdog_timeout_s(self.watchdog_budget_ms, self.rate_hz)
     }
 }
 

@@ -4,10 +4,10 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{JointPd, PlanarRobot, TorquePlant};
 use protocol::{FaultReason, JointVec, Setpoint, SlaveState, Spd2};
+use station_runtime::link::{GapCause, LinkEvent, LinkMonitor, LinkRule, LinkRuleStats};
 use station_runtime::stats::{LatencyHistogram, RunningMeanMax};
 use station_runtime::teleop::{
-    LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition,
-    TransitionReason, Watchdog, WatchdogEvent,
+    LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
 };
 
 use crate::config::SlaveConfig;
@@ -52,8 +52,12 @@ pub struct SlaveOutput {
     pub alignment_error_m: f64,
     /// The slave's penalised ellipsoid (last valid one).
     pub me: Spd2,
-    /// Watchdog link status.
+    /// Link status (the link rule's: `ok` while fresh or coasting).
     pub link: LinkStatus,
+    /// The setpoint is fresh (not coasting): followed with its velocity feed-forward.
+    pub fresh: bool,
+    /// HOLD budget in force, s.
+    pub budget_s: f64,
 }
 
 /// Hold statistics (the summary's `hold` object).
@@ -61,8 +65,15 @@ pub struct SlaveOutput {
 pub struct HoldStats {
     /// Times HOLD was entered.
     pub entries: u64,
+    /// HOLD entries that no link fault caused: the setpoint that ended them was the next in
+    /// the master's sequence and the master had stamped it at least half the outage after the
+    /// previous one (the master's host stalled, not the link; see `station_runtime::link`).
+    pub entries_without_link_fault: u64,
     /// Longest time from the last valid setpoint to HOLD, ms.
     pub detect_ms_max: f64,
+    /// Largest `detection - budget in force` over the HOLD entries, ms (positive only when the
+    /// slave's own loop stalled at the moment of detection; `null` before any HOLD).
+    pub detect_over_budget_ms_max: Option<f64>,
     /// Largest end-effector distance from the HOLD entry position while holding, m.
     pub drift_m_max: f64,
     /// Largest per-cycle step of the commanded position from entering ALIGNING (after HOLD,
@@ -76,7 +87,7 @@ pub struct SlaveCore {
     plant: TorquePlant<2>,
     pd: JointPd<2>,
     machine: TeleopMachine,
-    watchdog: Watchdog,
+    link: LinkMonitor,
     dt_s: f64,
     align_speed_mps: f64,
     me_penalty_kp: f64,
@@ -86,7 +97,14 @@ pub struct SlaveCore {
     hold_x: Vector2<f64>,
     last_me: Spd2,
     resume_until_s: Option<f64>,
-    stale_detect_s: Option<f64>,
+    /// (detection latency, budget in force) of the last stale detection, s.
+    stale_detect: Option<(f64, f64)>,
+    /// The current HOLD came from a stale link and has not been classified yet.
+    hold_unclassified: bool,
+    /// Catching up with the setpoint after a coast (rule 5 of `station_runtime::link`).
+    catching_up: bool,
+    /// Re-ALIGN on this tick: a coast ended with the setpoint beyond the alignment tolerance.
+    realign: bool,
     /// Tracking error while ENABLED.
     pub tracking: RunningMeanMax,
     /// HOLD statistics.
@@ -135,14 +153,18 @@ impl SlaveCore {
         };
         let teleop: TeleopConfig = config.teleop;
         let machine = TeleopMachine::try_new(teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?;
-        let watchdog = Watchdog::new(config.watchdog_timeout_s())?;
+        let link = LinkMonitor::new(LinkRule::new(
+            config.watchdog_budget_ms,
+            config.link_rule,
+            config.rate_hz,
+        )?);
         let me = robot.ellipsoid(&q0, Some(config.me_penalty_kp)).me;
         Ok(Self {
             robot,
             plant,
             pd,
             machine,
-            watchdog,
+            link,
             dt_s: 1.0 / f64::from(config.rate_hz),
             align_speed_mps: config.align_speed_mps,
             me_penalty_kp: config.me_penalty_kp,
@@ -152,7 +174,10 @@ impl SlaveCore {
             hold_x: robot.forward(&q0),
             last_me: spd_of(&me).unwrap_or_default(),
             resume_until_s: None,
-            stale_detect_s: None,
+            stale_detect: None,
+            hold_unclassified: false,
+            catching_up: false,
+            realign: false,
             tracking: RunningMeanMax::new(),
             hold: HoldStats::default(),
             ik_failures: 0,
@@ -174,6 +199,18 @@ impl SlaveCore {
     #[must_use]
     pub fn machine(&self) -> &TeleopMachine {
         &self.machine
+    }
+
+    /// The setpoint link's monitor (budget, noise, statistics).
+    #[must_use]
+    pub fn link(&self) -> &LinkMonitor {
+        &self.link
+    }
+
+    /// The link rule's statistics (the summary's `link_rule`).
+    #[must_use]
+    pub fn link_stats(&self) -> LinkRuleStats {
+        *self.link.stats()
     }
 
     /// Whether a setpoint lies in the slave's reachable workspace.
@@ -205,11 +242,30 @@ impl SlaveCore {
     /// One control cycle. Never allocates.
     pub fn step(&mut self, t_s: f64, input: &SlaveInput) -> SlaveOutput {
         if input.setpoint_is_new {
-            self.watchdog.feed(input.arrival_s);
+            if let Some(sp) = &input.setpoint {
+                self.link.feed(input.arrival_s, sp.seq, sp.sent_ns);
+            }
         }
-        let check = self.watchdog.check(input.now_s);
-        if let Some(WatchdogEvent::WentStale { detect_latency_s }) = check.event {
-            self.stale_detect_s = Some(detect_latency_s);
+        let check = self.link.check(input.now_s);
+        match check.event {
+            Some(LinkEvent::WentStale {
+                detect_latency_s,
+                budget_s,
+            }) => self.stale_detect = Some((detect_latency_s, budget_s)),
+            Some(LinkEvent::Recovered { cause, .. }) => {
+                if std::mem::take(&mut self.hold_unclassified) && cause == GapCause::HostStall {
+                    self.hold.entries_without_link_fault += 1;
+                }
+            }
+            Some(LinkEvent::CoastEnded { .. }) => {
+                // Rule 5: no jump after a coast. Beyond the alignment tolerance, re-ALIGN.
+                let far = input.setpoint.is_some_and(|s| {
+                    (v2(s.position_m) - self.x_cmd).norm() > self.machine.config().align_tolerance_m
+                });
+                self.realign = far && self.machine.state() == TeleopState::Enabled;
+                self.catching_up = !self.realign;
+            }
+            None => {}
         }
         let link = match check.status {
             LinkStatus::Ok => LinkStatus::Ok,
@@ -251,6 +307,7 @@ impl SlaveCore {
             // The master's state is not a fault input of the slave: a master in FAULT sends
             // `engaged = false`, which disengages the slave.
             peer_fault: false,
+            realign: std::mem::take(&mut self.realign),
         };
         let before = self.machine.state();
         let mut transition = self.machine.step(t_s, &machine_input);
@@ -263,10 +320,28 @@ impl SlaveCore {
         let mut v_ff = Vector2::zeros();
         let mut joint_hold = false;
         match (state, target) {
+            // Coasting (no fresh setpoint): the command stays where the last valid setpoint
+            // put it, with zero velocity; nothing old moves the slave.
+            (TeleopState::Enabled | TeleopState::Aligning, Some(_)) if !check.fresh => {}
             (TeleopState::Enabled, Some(x)) => {
                 if !machine_input.clutch_pressed {
-                    self.x_cmd = x;
-                    v_ff = sp.map_or(Vector2::zeros(), |s| v2(s.velocity_mps));
+                    let v_sp = sp.map_or(Vector2::zeros(), |s| v2(s.velocity_mps));
+                    v_ff = v_sp;
+                    if self.catching_up {
+                        // After a coast: close the gap at most `align_speed` faster than the
+                        // master moves, then follow again.
+                        let limit = (self.align_speed_mps + v_sp.norm()) * self.dt_s;
+                        let d = x - self.x_cmd;
+                        let n = d.norm();
+                        if n > limit {
+                            self.x_cmd += d * (limit / n);
+                        } else {
+                            self.catching_up = false;
+                            self.x_cmd = x;
+                        }
+                    } else {
+                        self.x_cmd = x;
+                    }
                 }
             }
             (TeleopState::Aligning, Some(x)) => {
@@ -352,6 +427,8 @@ impl SlaveCore {
             alignment_error_m,
             me: self.last_me,
             link,
+            fresh: check.fresh,
+            budget_s: check.budget_s,
         }
     }
 
@@ -365,8 +442,19 @@ impl SlaveCore {
         if tr.to == TeleopState::Hold {
             self.hold.entries += 1;
             self.hold_x = ee;
-            let detect_ms = self.stale_detect_s.take().unwrap_or(0.0) * 1e3;
-            self.hold.detect_ms_max = self.hold.detect_ms_max.max(detect_ms);
+            self.hold_unclassified = tr.reason == TransitionReason::LinkStale;
+            if let Some((detect_s, budget_s)) = self.stale_detect.take() {
+                self.hold.detect_ms_max = self.hold.detect_ms_max.max(detect_s * 1e3);
+                let over = (detect_s - budget_s) * 1e3;
+                self.hold.detect_over_budget_ms_max = Some(
+                    self.hold
+                        .detect_over_budget_ms_max
+                        .map_or(over, |m| m.max(over)),
+                );
+            }
+        }
+        if tr.from == TeleopState::Enabled {
+            self.catching_up = false;
         }
         if tr.to == TeleopState::Aligning {
             // Measured until 0.2 s after ENABLED; the end is set once ENABLED is reached.
@@ -397,6 +485,7 @@ impl SlaveCore {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use station_runtime::link::LinkRuleSettings;
 
     fn sp(seq: u64, x: [f64; 2]) -> Setpoint {
         Setpoint {
@@ -473,5 +562,160 @@ mod tests {
         ] {
             assert!(SlaveCore::reachable(&robot, p), "{p:?}");
         }
+    }
+
+    /// One tick at 1 kHz: tick `k`, setpoint `seq` at `x` arriving at this tick if `new`
+    /// (stamped by the master `sent_ms` ms into the run).
+    fn tick(
+        core: &mut SlaveCore,
+        k: usize,
+        seq: u64,
+        x: [f64; 2],
+        new: bool,
+        sent_ms: f64,
+    ) -> SlaveOutput {
+        let t = k as f64 * 1e-3;
+        let input = SlaveInput {
+            setpoint: Some(Setpoint {
+                sent_ns: (sent_ms * 1e6) as u64,
+                ..sp(seq, x)
+            }),
+            setpoint_is_new: new,
+            arrival_s: t,
+            now_s: t,
+            master_gone: false,
+            fault_reset: false,
+            disengage: false,
+        };
+        core.step(t, &input)
+    }
+
+    /// Enabled and settled at `x` after `k` ticks; returns the next tick and sequence number.
+    fn enabled_at(core: &mut SlaveCore, x: [f64; 2]) -> (usize, u64) {
+        for k in 0..2000 {
+            tick(core, k, k as u64 + 1, x, true, k as f64);
+        }
+        assert_eq!(core.machine().state(), TeleopState::Enabled);
+        (2000, 2001)
+    }
+
+    /// A 15 ms gap (the master's host stalled) is coasted: no HOLD, no transition, the
+    /// command does not move while coasting, and no jump when the setpoints come back.
+    #[test]
+    fn a_brief_gap_is_coasted_without_hold_or_motion() {
+        let mut core = SlaveCore::new(&SlaveConfig::default()).unwrap();
+        let x = [0.48, -0.30];
+        let (k0, seq) = enabled_at(&mut core, x);
+        let transitions = core.machine().total_transitions();
+        let mut cmds = Vec::new();
+        for k in k0..k0 + 15 {
+            let out = tick(&mut core, k, seq - 1, x, false, (k0 - 1) as f64);
+            assert_eq!(out.state, TeleopState::Enabled);
+            cmds.push(out.x_cmd);
+        }
+        assert!(
+            cmds.windows(2).all(|w| w[0] == w[1]),
+            "command moved while coasting"
+        );
+        // Back: the next setpoint in sequence, 0.2 mm on (the master moved a little).
+        let x2 = [x[0] + 2e-4, x[1]];
+        let mut jump: f64 = 0.0;
+        let mut prev = cmds[cmds.len() - 1];
+        for (i, k) in (k0 + 15..k0 + 400).enumerate() {
+            let out = tick(&mut core, k, seq + i as u64, x2, true, k as f64);
+            jump = jump.max(v2(out.x_cmd).metric_distance(&v2(prev)));
+            prev = out.x_cmd;
+            assert_eq!(out.state, TeleopState::Enabled);
+        }
+        assert_eq!(core.machine().total_transitions(), transitions);
+        assert_eq!(core.hold.entries, 0);
+        assert_eq!(core.link_stats().gaps_coasted, 1);
+        // Caught up at no more than align speed per tick (0.05 mm at 5 cm/s, 1 kHz).
+        assert!(jump <= 0.05e-3 + 1e-12, "step {jump}");
+        assert!(v2(prev).metric_distance(&v2(x2)) < 1e-12);
+    }
+
+    /// A coast that ends with the master 5 mm away (beyond the 2 mm tolerance) re-ALIGNs.
+    #[test]
+    fn a_gap_ending_far_away_realigns() {
+        let mut core = SlaveCore::new(&SlaveConfig::default()).unwrap();
+        let x = [0.48, -0.30];
+        let (k0, seq) = enabled_at(&mut core, x);
+        for k in k0..k0 + 10 {
+            tick(&mut core, k, seq - 1, x, false, (k0 - 1) as f64);
+        }
+        let far = [x[0] + 5e-3, x[1]];
+        let out = tick(&mut core, k0 + 10, seq, far, true, (k0 + 10) as f64);
+        let t = out.transition.unwrap();
+        assert_eq!(
+            (t.from, t.to, t.reason),
+            (
+                TeleopState::Enabled,
+                TeleopState::Aligning,
+                TransitionReason::GapRealign
+            )
+        );
+        let mut k = k0 + 11;
+        let mut s = seq + 1;
+        while core.machine().state() != TeleopState::Enabled && k < k0 + 3000 {
+            tick(&mut core, k, s, far, true, k as f64);
+            k += 1;
+            s += 1;
+        }
+        assert_eq!(core.machine().state(), TeleopState::Enabled);
+        assert!(core.hold.resume_jump_m_max < 1e-3, "{:?}", core.hold);
+    }
+
+    /// A HOLD that the master's stall caused (nothing lost: the next setpoint is the next in
+    /// sequence, stamped after the stall) counts as one without a link fault; a HOLD after
+    /// lost setpoints does not.
+    #[test]
+    fn holds_are_classified_by_the_setpoint_that_ends_them() {
+        let config = SlaveConfig {
+            link_rule: LinkRuleSettings {
+                adaptive: false,
+                ..LinkRuleSettings::default()
+            },
+            ..SlaveConfig::default()
+        };
+        let mut core = SlaveCore::new(&config).unwrap();
+        let x = [0.48, -0.30];
+        let (k0, seq) = enabled_at(&mut core, x);
+        // The master stalls 40 ms.
+        for k in k0..k0 + 40 {
+            tick(&mut core, k, seq - 1, x, false, (k0 - 1) as f64);
+        }
+        assert_eq!(core.machine().state(), TeleopState::Hold);
+        let mut k = k0 + 40;
+        let mut s = seq;
+        for _ in 0..1000 {
+            tick(&mut core, k, s, x, true, k as f64);
+            k += 1;
+            s += 1;
+        }
+        assert_eq!(core.machine().state(), TeleopState::Enabled);
+        assert_eq!(
+            (core.hold.entries, core.hold.entries_without_link_fault),
+            (1, 1)
+        );
+        // 40 ms of lost setpoints: the next one comes 40 numbers later.
+        for kk in k..k + 40 {
+            tick(&mut core, kk, s - 1, x, false, (k - 1) as f64);
+        }
+        let k = k + 40;
+        for i in 0..100 {
+            tick(&mut core, k + i, s + 40 + i as u64, x, true, (k + i) as f64);
+        }
+        assert_eq!(
+            (core.hold.entries, core.hold.entries_without_link_fault),
+            (2, 1)
+        );
+        assert!(
+            core.hold
+                .detect_over_budget_ms_max
+                .is_some_and(|m| m <= 0.0),
+            "{:?}",
+            core.hold
+        );
     }
 }

@@ -26,6 +26,7 @@ use protocol::keys::{self, Rig};
 use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, StationRole, decode_as};
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
+use station_runtime::link::LinkHealthSnapshot;
 use station_runtime::net::{NetArgs, Transport};
 use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
@@ -33,9 +34,10 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkSummary, RejectReason, RxCounters, StalenessFilter, StationArgs, check_duration,
-    init_tracing, load_config, print_ignoring_broken_pipe, spawn_recorder_feeder,
-    station_tokio_runtime, stop_on_signals, write_json, write_transitions,
+    BurstLog, LinkHealthReporter, LinkSummary, RejectReason, RxCounters, StalenessFilter,
+    StationArgs, check_duration, init_tracing, load_config, print_ignoring_broken_pipe,
+    spawn_recorder_feeder, station_tokio_runtime, stop_on_signals, write_json, write_link_rule,
+    write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition};
@@ -48,6 +50,9 @@ use crate::core::{SlaveCore, SlaveInput, SlaveOutput};
 /// A setpoint that took this much longer on the way than the fastest recent ones is stale
 /// (rejected as `stale`, never applied): it was queued behind an outage.
 const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
+
+/// The control thread hands the link health to the heartbeat task every this many cycles.
+const HEALTH_EVERY_CYCLES: u64 = 10;
 
 /// Slave station of the teleoperation pair.
 #[derive(Debug, Parser)]
@@ -298,7 +303,18 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     )?;
     let outbox_counters = Arc::clone(outbox.counters());
 
-    // Heartbeat task.
+    let health_key = keys::link_health(&rig, StationRole::Slave);
+    let health_pub = session
+        .declare_publisher(health_key.clone())
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::InteractiveHigh)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("declaring publisher {health_key}"))?;
+
+    // Heartbeat task, with the link health (control thread -> latest buffer -> here).
+    let (mut health_w, mut health_r) = handover::latest(LinkHealthSnapshot::default());
+    let mut health = LinkHealthReporter::new(StationRole::Slave, "master");
     let state_now = Arc::new(AtomicU8::new(0));
     let hb_state = Arc::clone(&state_now);
     let hb_stop = stop.clone();
@@ -308,6 +324,12 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         let mut tick = tokio::time::interval(hb_period);
         while !hb_stop.is_stopped() {
             tick.tick().await;
+            let snapshot = health_r.read();
+            if snapshot.is_published() {
+                if let Some(bytes) = health.report(&snapshot.value, unix_time_ns()) {
+                    let _ = health_pub.put(bytes).await;
+                }
+            }
             seq += 1;
             let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
             let hb = Heartbeat {
@@ -396,6 +418,12 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 }
                 let out = core.step(tick.t_s, &input);
                 rt_state.store(state_index(out.state), Ordering::Relaxed);
+                if tick.cycle % HEALTH_EVERY_CYCLES == 0 {
+                    health_w.publish(
+                        core.link()
+                            .snapshot(core.hold.entries, core.hold.entries_without_link_fault),
+                    );
+                }
                 if tick.cycle % decimation == 0 {
                     let msg = core.state_message(&out, unix_time_ns());
                     if let Some((seq, read_ns, wait_ns)) = applied {
@@ -487,6 +515,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         "state_publish_handover_us": handover_us,
         "tracking_error_m": tracking,
         "hold": core.hold,
+        "link_rule": core.link_stats(),
         "ik_failures": core.ik_failures,
         "initial_ee_m": config.initial_ee_m,
         "final_ee_m": core.ee(),
@@ -531,12 +560,14 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     );
     let _ = writeln!(
         text,
-        "hold      {} entries, detect max {:.1} ms, drift max {:.3} mm, resume jump max {:.3} mm",
+        "hold      {} entries ({} without a link fault), detect max {:.1} ms, drift max {:.3} mm, resume jump max {:.3} mm",
         core.hold.entries,
+        core.hold.entries_without_link_fault,
         core.hold.detect_ms_max,
         core.hold.drift_m_max * 1e3,
         core.hold.resume_jump_m_max * 1e3
     );
+    write_link_rule(&mut text, &core.link_stats(), "master");
     write_transitions(&mut text, core.machine().state(), &transitions);
     print_ignoring_broken_pipe(&text);
     Ok(())
@@ -657,6 +688,8 @@ impl SlaveChannels {
                 ("t_s", Number),
                 ("state", Str),
                 ("link", Str),
+                ("fresh", Boolean),
+                ("budget_ms", Number),
                 ("q_rad", NumberArray),
                 ("qd_radps", NumberArray),
                 ("ee_m", NumberArray),
@@ -708,6 +741,8 @@ fn spawn_feeder(
                     "t_s": t_s,
                     "state": out.state,
                     "link": out.link.as_str(),
+                    "fresh": out.fresh,
+                    "budget_ms": out.budget_s * 1e3,
                     "q_rad": out.q,
                     "qd_radps": out.qd,
                     "ee_m": out.ee,
