@@ -14,6 +14,10 @@
 //! and both stations' liveliness tokens are visible (or `--timeout-ms` has passed), so it is
 //! not lost on the fresh session; with no subscriber at all the command is not sent and the
 //! exit status is non-zero.
+//!
+//! `watch` also shows each station's [`LinkHealth`] (`teleop/<rig>/health/<role>`): the HOLD
+//! budget in force and the timing noise measured on its host, and one `health` line each time
+//! a station's host becomes too noisy for the configured budget or quiet again.
 
 use std::io::Write as _;
 use std::time::{Duration, Instant};
@@ -22,8 +26,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use protocol::keys::{self, Rig};
 use protocol::{
-    Heartbeat, Message, NullSpaceMode, OperatorCommand, SlaveState, StationRole, decode_as,
-    encode_to_vec,
+    Heartbeat, LinkHealth, Message, NullSpaceMode, OperatorCommand, SlaveState, StationRole,
+    decode_as, encode_to_vec,
 };
 use station_runtime::net::NetArgs;
 use station_runtime::station::init_tracing;
@@ -70,7 +74,9 @@ enum Command {
         #[arg(value_enum)]
         mode: ModeArg,
     },
-    /// Print both stations' states: one line per change and one per second.
+    /// Print both stations' states: one line per change and one per second, with each
+    /// station's HOLD budget and host noise, and a line when a host becomes too noisy for the
+    /// configured budget (or quiet again).
     Watch {
         /// Stop after this many seconds (default: until Ctrl-C).
         #[arg(long, value_name = "SECONDS")]
@@ -132,6 +138,13 @@ const SLAVE_STATE_STALE: Duration = Duration::from_millis(100);
 
 /// A heartbeat older than this (the stations send 10 Hz) makes `watch` report it missing.
 const HEARTBEAT_STALE: Duration = Duration::from_millis(500);
+
+/// A link health older than this (the stations send it at their heartbeat rate, 10 Hz) is
+/// shown as stale.
+const HEALTH_STALE: Duration = Duration::from_millis(500);
+
+/// The length of the stations' noise window, s (the `*_stall_max_us` fields cover it).
+const NOISE_WINDOW_S: u32 = 60;
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
@@ -250,12 +263,109 @@ fn command_name(cmd: OperatorCommand) -> String {
     }
 }
 
+/// A duration given in us, in ms with one decimal (`31.2`).
+fn ms(us: u32) -> String {
+    format!("{:.1}", f64::from(us) / 1e3)
+}
+
+/// A budget given in us, in whole ms when it is whole (`20`), else with one decimal (`49.3`).
+fn budget_ms(us: u32) -> String {
+    if us % 1000 == 0 {
+        (us / 1000).to_string()
+    } else {
+        ms(us)
+    }
+}
+
+/// The other station.
+const fn peer(role: StationRole) -> StationRole {
+    match role {
+        StationRole::Master => StationRole::Slave,
+        StationRole::Slave => StationRole::Master,
+    }
+}
+
+/// The line to print when a station's host turns too noisy for its configured HOLD budget
+/// (`health.too_noisy` set, and it was not in `previous`, that station's last link health) or
+/// quiet again (cleared, and it was set); `None` otherwise, also for a first link health that
+/// says quiet.
+fn health_notice(health: &LinkHealth, previous: Option<&LinkHealth>) -> Option<String> {
+    let was_noisy = previous.is_some_and(|p| p.too_noisy);
+    let role = health.role;
+    match (was_noisy, health.too_noisy) {
+        (false, true) => {
+            let budget = if health.budget_effective_us >= health.budget_max_us
+                && health.budget_max_us > health.budget_configured_us
+            {
+                format!(
+                    "HOLD budget now at its maximum, {} ms",
+                    budget_ms(health.budget_max_us)
+                )
+            } else if health.budget_effective_us > health.budget_configured_us {
+                format!(
+                    "HOLD budget now {} ms (at most {} ms)",
+                    budget_ms(health.budget_effective_us),
+                    budget_ms(health.budget_max_us)
+                )
+            } else if health.budget_max_us <= health.budget_configured_us {
+                format!(
+                    "HOLD budget stays {} ms (not adaptive)",
+                    budget_ms(health.budget_effective_us)
+                )
+            } else {
+                format!(
+                    "HOLD budget still {} ms (at most {} ms)",
+                    budget_ms(health.budget_effective_us),
+                    budget_ms(health.budget_max_us)
+                )
+            };
+            Some(format!(
+                "{role}: host too noisy for the {} ms HOLD budget: own loop stalled up to {} ms, \
+                 {}'s sends up to {} ms apart in the last {NOISE_WINDOW_S} s; {budget}",
+                budget_ms(health.budget_configured_us),
+                ms(health.own_stall_max_us),
+                peer(role),
+                ms(health.peer_stall_max_us),
+            ))
+        }
+        (true, false) => Some(format!(
+            "{role}: host quiet again: HOLD budget back to {} ms",
+            budget_ms(health.budget_effective_us)
+        )),
+        _ => None,
+    }
+}
+
+/// One station's link health in a `watch` line: the HOLD budget in force, whether the host is
+/// too noisy for the configured one, the stalls measured; with `counters`, also its HOLD
+/// entries (and how many of them the hosts' own stalls explain) and the gaps it coasted.
+fn health_fields(health: &LinkHealth, stale: bool, counters: bool) -> String {
+    let role = health.role;
+    let noise = if health.too_noisy { "noisy" } else { "quiet" };
+    let mut out = format!(
+        "  {role}_hold_budget {} ms ({noise}{})  {role}_stall_max own {} ms peer {} ms",
+        budget_ms(health.budget_effective_us),
+        if stale { ", stale" } else { "" },
+        ms(health.own_stall_max_us),
+        ms(health.peer_stall_max_us),
+    );
+    if counters {
+        out.push_str(&format!(
+            "  {role}_hold_entries {} ({} without link fault)  {role}_gaps_coasted {}",
+            health.hold_entries, health.hold_entries_without_link_fault, health.gaps_coasted
+        ));
+    }
+    out
+}
+
 /// What `watch` knows about the rig.
 #[derive(Debug, Default)]
 struct View {
     master_hb: Option<(Instant, Heartbeat)>,
     slave_hb: Option<(Instant, Heartbeat)>,
     slave_state: Option<(Instant, SlaveState)>,
+    master_health: Option<(Instant, LinkHealth)>,
+    slave_health: Option<(Instant, LinkHealth)>,
     rejected: u64,
 }
 
@@ -270,7 +380,25 @@ impl View {
         )
     }
 
-    fn line(&self, t_s: f64, now: Instant, why: &str) -> String {
+    /// The last link health of the station with `role`.
+    fn health_mut(&mut self, role: StationRole) -> &mut Option<(Instant, LinkHealth)> {
+        match role {
+            StationRole::Master => &mut self.master_health,
+            StationRole::Slave => &mut self.slave_health,
+        }
+    }
+
+    /// Takes a station's new link health; returns the `health` notice to print, if any.
+    fn update_health(&mut self, at: Instant, health: LinkHealth) -> Option<String> {
+        let slot = self.health_mut(health.role);
+        let notice = health_notice(&health, slot.as_ref().map(|(_, h)| h));
+        *slot = Some((at, health));
+        notice
+    }
+
+    /// A `watch` line; `counters` adds the stations' HOLD and coast counters (the periodic
+    /// status line).
+    fn line(&self, t_s: f64, now: Instant, why: &str, counters: bool) -> String {
         let fresh = |at: Instant, limit: Duration| now.duration_since(at) <= limit;
         let state = |s: Option<protocol::TeleopState>| s.map_or("?", protocol::TeleopState::as_str);
         let (m, s) = self.states();
@@ -291,9 +419,14 @@ impl View {
             (false, false) => "down",
         };
         let seq = |x: Option<u64>| x.map_or("-".to_owned(), |v| v.to_string());
+        let health: String = [self.master_health, self.slave_health]
+            .iter()
+            .flatten()
+            .map(|(at, h)| health_fields(h, !fresh(*at, HEALTH_STALE), counters))
+            .collect();
         format!(
             "{t_s:9.3} s  {why:6}  master {}{}  slave {}{}  link {link}  slave_state_seq {}  \
-             applied_setpoint_seq {}  master_hb_seq {}  slave_hb_seq {}{}",
+             applied_setpoint_seq {}  master_hb_seq {}  slave_hb_seq {}{}{health}",
             state(m),
             fault(master_fault),
             state(s),
@@ -322,6 +455,7 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
     let state_sub = declare(keys::slave_state(rig)).await?;
     let master_hb_sub = declare(keys::master_heartbeat(rig)).await?;
     let slave_hb_sub = declare(keys::slave_heartbeat(rig)).await?;
+    let health_sub = declare(keys::link_health_any(rig)).await?;
     let start = Instant::now();
     let end = duration.map(|d| start + Duration::from_secs_f64(d));
     let mut view = View::default();
@@ -332,10 +466,11 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
     // Stdout closed (e.g. `| head`): stop quietly.
     let mut print = |line: String| writeln!(out, "{line}").and_then(|()| out.flush()).is_ok();
     if !print(format!(
-        "watching rig {rig}: {}, {}, {}",
+        "watching rig {rig}: {}, {}, {}, {}",
         keys::slave_state(rig),
         keys::master_heartbeat(rig),
-        keys::slave_heartbeat(rig)
+        keys::slave_heartbeat(rig),
+        keys::link_health_any(rig)
     )) {
         return Ok(());
     }
@@ -343,6 +478,7 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
         let until_end = end.map_or(Duration::from_secs(3600), |e| {
             e.saturating_duration_since(Instant::now())
         });
+        let mut notice = None;
         let periodic = tokio::select! {
             s = state_sub.recv_async() => {
                 let s = s.map_err(|e| anyhow::anyhow!("{e}")).context("slave state subscriber closed")?;
@@ -368,6 +504,17 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
                 }
                 false
             }
+            s = health_sub.recv_async() => {
+                let s = s.map_err(|e| anyhow::anyhow!("{e}")).context("link health subscriber closed")?;
+                match decode_as::<LinkHealth>(&s.payload().to_bytes()) {
+                    // The role in the message must be the one of its key.
+                    Ok(h) if s.key_expr().as_str() == keys::link_health(rig, h.role) => {
+                        notice = view.update_health(Instant::now(), h);
+                    }
+                    _ => view.rejected += 1,
+                }
+                false
+            }
             _ = second.tick() => true,
             _ = tokio::time::sleep(until_end) => break,
             _ = tokio::signal::ctrl_c() => break,
@@ -375,11 +522,16 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
         let now = Instant::now();
         let t_s = now.duration_since(start).as_secs_f64();
         let states = view.states();
+        if let Some(notice) = notice {
+            if !print(format!("{t_s:9.3} s  health  {notice}")) {
+                break;
+            }
+        }
         let line = if states != shown {
             shown = states;
-            Some(view.line(t_s, now, "change"))
+            Some(view.line(t_s, now, "change", false))
         } else if periodic {
-            Some(view.line(t_s, now, "status"))
+            Some(view.line(t_s, now, "status", true))
         } else {
             None
         };
@@ -397,8 +549,170 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
 
 #[cfg(test)]
 mod tests {
-    use super::Cli;
+    use super::{Cli, View, budget_ms, health_fields, health_notice, ms};
     use clap::CommandFactory;
+    use protocol::{LinkHealth, StationRole};
+    use std::time::{Duration, Instant};
+
+    /// A quiet slave: the configured 20 ms budget, at most 100 ms.
+    fn quiet(role: StationRole) -> LinkHealth {
+        LinkHealth {
+            role,
+            seq: 1,
+            sent_ns: 1_700_000_000_000_000_000,
+            budget_configured_us: 20_000,
+            budget_effective_us: 20_000,
+            budget_max_us: 100_000,
+            own_stall_max_us: 400,
+            peer_stall_max_us: 1_100,
+            too_noisy: false,
+            hold_entries: 0,
+            hold_entries_without_link_fault: 0,
+            gaps_coasted: 0,
+        }
+    }
+
+    /// The slave of `quiet` after stalls: the budget raised to 49 ms.
+    fn noisy() -> LinkHealth {
+        LinkHealth {
+            seq: 2,
+            budget_effective_us: 49_000,
+            own_stall_max_us: 31_200,
+            peer_stall_max_us: 27_000,
+            too_noisy: true,
+            hold_entries: 3,
+            hold_entries_without_link_fault: 2,
+            gaps_coasted: 41,
+            ..quiet(StationRole::Slave)
+        }
+    }
+
+    const NOISY_LINE: &str = "slave: host too noisy for the 20 ms HOLD budget: own loop stalled \
+                              up to 31.2 ms, master's sends up to 27.0 ms apart in the last 60 s; \
+                              HOLD budget now 49 ms (at most 100 ms)";
+
+    #[test]
+    fn durations_are_shown_in_ms() {
+        assert_eq!(ms(31_200), "31.2");
+        assert_eq!(ms(27_000), "27.0");
+        assert_eq!(ms(0), "0.0");
+        assert_eq!(ms(u32::MAX), "4294967.3");
+        assert_eq!(budget_ms(20_000), "20");
+        assert_eq!(budget_ms(49_300), "49.3");
+    }
+
+    #[test]
+    fn turning_noisy_is_one_line_naming_the_stalls_and_the_budget() {
+        let quiet = quiet(StationRole::Slave);
+        assert_eq!(
+            health_notice(&noisy(), Some(&quiet)).as_deref(),
+            Some(NOISY_LINE)
+        );
+        // A first link health that is already noisy says so too.
+        assert_eq!(health_notice(&noisy(), None).as_deref(), Some(NOISY_LINE));
+        // The master's peer is the slave.
+        let master = LinkHealth {
+            role: StationRole::Master,
+            ..noisy()
+        };
+        let line = health_notice(&master, None).expect("noisy");
+        assert!(line.starts_with("master: host too noisy"), "{line}");
+        assert!(line.contains("slave's sends up to 27.0 ms apart"), "{line}");
+    }
+
+    #[test]
+    fn turning_quiet_is_one_line_with_the_budget_back() {
+        assert_eq!(
+            health_notice(&quiet(StationRole::Slave), Some(&noisy())).as_deref(),
+            Some("slave: host quiet again: HOLD budget back to 20 ms")
+        );
+    }
+
+    #[test]
+    fn no_line_without_a_change() {
+        let quiet = quiet(StationRole::Slave);
+        assert_eq!(health_notice(&quiet, None), None);
+        assert_eq!(health_notice(&quiet, Some(&quiet)), None);
+        let louder = LinkHealth {
+            budget_effective_us: 80_000,
+            own_stall_max_us: 50_000,
+            ..noisy()
+        };
+        assert_eq!(health_notice(&louder, Some(&noisy())), None);
+    }
+
+    #[test]
+    fn noisy_line_says_when_the_budget_cannot_grow() {
+        let at_max = LinkHealth {
+            budget_effective_us: 100_000,
+            own_stall_max_us: 90_000,
+            ..noisy()
+        };
+        let line = health_notice(&at_max, None).expect("noisy");
+        assert!(
+            line.ends_with("; HOLD budget now at its maximum, 100 ms"),
+            "{line}"
+        );
+        let fixed = LinkHealth {
+            budget_effective_us: 20_000,
+            budget_max_us: 20_000,
+            ..noisy()
+        };
+        let line = health_notice(&fixed, None).expect("noisy");
+        assert!(
+            line.ends_with("; HOLD budget stays 20 ms (not adaptive)"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn lines_show_budget_and_noise_and_status_lines_the_counters() {
+        assert_eq!(
+            health_fields(&noisy(), false, false),
+            "  slave_hold_budget 49 ms (noisy)  slave_stall_max own 31.2 ms peer 27.0 ms"
+        );
+        assert_eq!(
+            health_fields(&noisy(), true, true),
+            "  slave_hold_budget 49 ms (noisy, stale)  slave_stall_max own 31.2 ms peer 27.0 ms  \
+             slave_hold_entries 3 (2 without link fault)  slave_gaps_coasted 41"
+        );
+    }
+
+    #[test]
+    fn view_prints_one_notice_per_change_per_station() {
+        let t0 = Instant::now();
+        let mut view = View::default();
+        assert_eq!(view.update_health(t0, quiet(StationRole::Master)), None);
+        assert_eq!(view.update_health(t0, quiet(StationRole::Slave)), None);
+        assert_eq!(view.update_health(t0, noisy()).as_deref(), Some(NOISY_LINE));
+        // The master's quiet messages do not clear the slave's noisy state.
+        assert_eq!(view.update_health(t0, quiet(StationRole::Master)), None);
+        assert_eq!(view.update_health(t0, noisy()), None);
+        assert!(
+            view.update_health(t0, quiet(StationRole::Slave))
+                .is_some_and(|l| l.contains("quiet again"))
+        );
+        // The existing fields come first, unchanged; then the stations' health, master first.
+        let line = view.line(1.5, t0 + Duration::from_millis(100), "status", true);
+        assert!(
+            line.starts_with(
+                "    1.500 s  status  master ?  slave ?  link down  slave_state_seq -  \
+                 applied_setpoint_seq -  master_hb_seq -  slave_hb_seq -  master_hold_budget 20 ms \
+                 (quiet)"
+            ),
+            "{line}"
+        );
+        assert!(
+            line.ends_with(
+                "  slave_hold_budget 20 ms (quiet)  slave_stall_max own 0.4 ms peer 1.1 ms  \
+                 slave_hold_entries 0 (0 without link fault)  slave_gaps_coasted 0"
+            ),
+            "{line}"
+        );
+        let change = view.line(1.5, t0 + Duration::from_secs(1), "change", false);
+        assert!(!change.contains("hold_entries"), "{change}");
+        assert!(change.contains("(quiet, stale)"), "{change}");
+    }
 
     /// clap's own consistency checks (duplicate flags, bad groups), which release builds skip.
     #[test]
