@@ -1,5 +1,5 @@
 //! The control-thread path must not allocate in steady state: the teleop state machine, the
-//! clutch, the watchdog, the latest-value buffer, the event ring, the latency histogram and the
+//! clutch, the link rule (`LinkMonitor`), the latest-value buffer, the event ring, the latency histogram and the
 //! loop itself. A counting global allocator counts allocations made by the current thread while
 //! counting is switched on (other test threads do not disturb it).
 #![allow(clippy::unwrap_used)]
@@ -9,11 +9,10 @@ use std::cell::Cell;
 use std::ops::ControlFlow;
 
 use station_runtime::handover::{latest, ring};
+use station_runtime::link::{LinkMonitor, LinkRule, LinkRuleSettings};
 use station_runtime::rt::RtLoop;
 use station_runtime::stats::LatencyHistogram;
-use station_runtime::teleop::{
-    Clutch, TeleopConfig, TeleopInput, TeleopMachine, Transition, Watchdog,
-};
+use station_runtime::teleop::{Clutch, TeleopConfig, TeleopInput, TeleopMachine, Transition};
 
 struct Counting;
 
@@ -93,7 +92,8 @@ fn control_path_steady_state_allocates_nothing() {
     // Setup (allocates; allowed).
     let mut machine = TeleopMachine::try_new(TeleopConfig::default(), 64).unwrap();
     let mut clutch = Clutch::<3>::new();
-    let mut watchdog = Watchdog::new(0.020).unwrap();
+    let mut link =
+        LinkMonitor::new(LinkRule::new(20.0, LinkRuleSettings::default(), 1000).unwrap());
     let (mut sp_tx, mut sp_rx) = latest(Setpoint {
         seq: 0,
         pos: [0.0; 3],
@@ -120,11 +120,16 @@ fn control_path_steady_state_allocates_nothing() {
                 },
                 u64::from(k) * 1_000_000,
             );
-            let link_up = !(400..450).contains(&phase);
+            // A 50 ms outage (HOLD), a 10 ms gap (coasted) and, every 10 s, a 30 ms stall of
+            // this loop (the noise window and the adaptive budget).
+            let link_up = !(400..450).contains(&phase) && !(700..710).contains(&phase);
             if link_up {
-                watchdog.feed(t);
+                link.feed(t, u64::from(k), u64::from(k) * 1_000_000);
             }
-            let link = watchdog.check(t).status;
+            let stalled = k % 10_000 == 5_000;
+            let check = link.check(if stalled { t + 0.030 } else { t });
+            let _ = link.snapshot(1, 1);
+            let link = check.status;
             let s = sp_rx.read();
             last_seq = s.value.seq;
             hist.record_ns(s.age_ns(u64::from(k) * 1_000_000 + 1_500).unwrap_or(0));
@@ -141,6 +146,7 @@ fn control_path_steady_state_allocates_nothing() {
                 limit_violation: false,
                 non_finite: false,
                 peer_fault: false,
+                realign: phase == 750,
             };
             // Disengage at 900 then a tracking error at 950 while disabled does nothing; make
             // the fault reachable by engaging again at 920.

@@ -253,7 +253,8 @@ impl SlaveCore {
                 budget_s,
             }) => self.stale_detect = Some((detect_latency_s, budget_s)),
             Some(LinkEvent::Recovered { cause, .. }) => {
-                if std::mem::take(&mut self.hold_unclassified) && cause == GapCause::HostStall {
+                let unclassified = std::mem::take(&mut self.hold_unclassified);
+                if unclassified && cause == GapCause::HostStall {
                     self.hold.entries_without_link_fault += 1;
                 }
             }
