@@ -664,7 +664,7 @@ mod tests {
     }
 
     #[test]
-    fn duty_cycle_halves_the_cpu() {
+    fn duty_cycle_limits_the_cpu() {
         let spec = LoadSpec {
             hogs: 1,
             hog_duty: 0.2,

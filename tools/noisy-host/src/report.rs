@@ -286,17 +286,23 @@ impl fmt::Display for LoadReport {
         }
         f.write_str(".")?;
         match &self.probe {
-            Some(p) if p.ticks > 0 => write!(
-                f,
-                " The host's bare {} loop next to it: lateness p50 {}, p99 {}, p99.9 {}, max {}; \
-                 {} later than a period.",
-                format_rate(p.rate_hz),
-                format_us(p.p50_us),
-                format_us(p.p99_us),
-                format_us(p.p99_9_us),
-                format_us(p.max_us),
-                plural(p.late_ticks, "tick", "ticks"),
-            )?,
+            Some(p) if p.ticks > 0 => {
+                write!(
+                    f,
+                    " The host's bare {} loop next to it: lateness p50 {}, p99 {}, p99.9 {}, \
+                     max {}; {} later than a period",
+                    format_rate(p.rate_hz),
+                    format_us(p.p50_us),
+                    format_us(p.p99_us),
+                    format_us(p.p99_9_us),
+                    format_us(p.max_us),
+                    plural(p.late_ticks, "tick", "ticks"),
+                )?;
+                if p.missed_periods > 0 {
+                    write!(f, " ({} periods skipped)", p.missed_periods)?;
+                }
+                f.write_str(".")?;
+            }
             Some(_) => f.write_str(" The probe ran no tick.")?,
             None => {}
         }
