@@ -4,6 +4,7 @@
 //! the names. `master-station --print-default-config` prints it.
 
 use serde::{Deserialize, Serialize};
+use station_runtime::link::{LinkRule, LinkRuleSettings};
 use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::RtSettings;
 use station_runtime::teleop::TeleopConfig;
@@ -102,6 +103,10 @@ pub struct MasterConfig {
     pub heartbeat_hz: f64,
     /// Leave ENABLED for HOLD at most this long after the last slave state, ms.
     pub watchdog_budget_ms: f64,
+    /// How far the HOLD budget may follow the host's measured stalls (`adaptive`, at most
+    /// `budget_max_ms`); gaps shorter than the budget are coasted. See
+    /// `station_runtime::link`.
+    pub link_rule: LinkRuleSettings,
     /// Master model and null-space law.
     pub mode: Mode,
     /// Simulated or external master device.
@@ -135,6 +140,7 @@ impl Default for MasterConfig {
             rate_hz: 1000,
             heartbeat_hz: 10.0,
             watchdog_budget_ms: 20.0,
+            link_rule: LinkRuleSettings::default(),
             mode: Mode::Tmi,
             device: Device::Sim,
             auto_engage: true,
@@ -150,9 +156,7 @@ impl Default for MasterConfig {
 }
 
 pub use station_runtime::station::ConfigError;
-use station_runtime::station::{
-    positive, validate_rig_and_rate, validate_shared_settings, watchdog_timeout_s,
-};
+use station_runtime::station::{positive, validate_rig_and_rate, validate_shared_settings};
 
 impl MasterConfig {
     /// Checks every value.
@@ -177,6 +181,12 @@ impl MasterConfig {
                 why: "rotation and offset must be finite".into(),
             });
         }
+        LinkRule::new(self.watchdog_budget_ms, self.link_rule, self.rate_hz).map_err(|e| {
+            ConfigError {
+                field: "link_rule",
+                why: e.to_string(),
+            }
+        })?;
         validate_shared_settings(
             self.rate_hz,
             self.watchdog_budget_ms,
@@ -184,12 +194,6 @@ impl MasterConfig {
             &self.publisher,
             &self.teleop,
         )
-    }
-
-    /// Watchdog timeout, s: the budget minus two control periods.
-    #[must_use]
-    pub fn watchdog_timeout_s(&self) -> f64 {
-        watchdog_timeout_s(self.watchdog_budget_ms, self.rate_hz)
     }
 
     /// The registration as the control crate's type.

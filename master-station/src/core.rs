@@ -12,9 +12,10 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{MasterController, MasterGains, NullSpaceMode, Registration, TorquePlant};
 use protocol::{JointVec, Setpoint, SlaveState};
+use station_runtime::link::{GapCause, LinkCheck, LinkEvent, LinkMonitor, LinkRule};
 use station_runtime::stats::RunningMeanMax;
 use station_runtime::teleop::{
-    Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition, Watchdog,
+    Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
 };
 
 use crate::config::{Device, MasterConfig, Mode};
@@ -51,6 +52,8 @@ pub struct MasterInput {
     pub set_mode: Option<protocol::NullSpaceMode>,
     /// External device joint state (positions, rates), if any was received.
     pub device: Option<(JointVec, JointVec)>,
+    /// Its sequence number and send stamp (the device's clock, ns).
+    pub device_seq_sent: (u64, u64),
     /// It arrived since the previous tick.
     pub device_is_new: bool,
     /// Its arrival time, monotonic s.
@@ -98,9 +101,26 @@ pub struct MasterStep {
     pub peer_fault: bool,
 }
 
+/// HOLD statistics (the master summary's `hold` object).
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct MasterHoldStats {
+    /// Times HOLD was entered.
+    pub entries: u64,
+    /// HOLD entries that no link fault caused: every stale link recovered with a message that
+    /// was the next in its sender's sequence, stamped at least half the outage after the
+    /// previous one (a host stalled, not the link; see `station_runtime::link`).
+    pub entries_without_link_fault: u64,
+    /// Longest time from the last valid message to HOLD, ms.
+    pub detect_ms_max: f64,
+    /// Largest `detection - budget in force`, ms (`null` before any HOLD).
+    pub detect_over_budget_ms_max: Option<f64>,
+}
+
 /// Running statistics for the summary.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MasterStats {
+    /// HOLD statistics.
+    pub hold: MasterHoldStats,
     /// Ticks with a stale slave ME while engaged (null space held).
     pub me_stale_ticks: u64,
     /// TMI while enabled.
@@ -125,8 +145,13 @@ pub struct MasterCore<const N: usize> {
     plant: Option<TorquePlant<N>>,
     operator: Option<Operator>,
     machine: TeleopMachine,
-    watchdog: Watchdog,
-    device_watchdog: Watchdog,
+    link: LinkMonitor,
+    device_link: LinkMonitor,
+    /// (detection latency, budget) of the newest stale detection not yet counted, s.
+    stale_detect: Option<(f64, f64)>,
+    /// The current HOLD came from a stale link: (a link recovered from a host stall, a link
+    /// recovered from a link fault).
+    hold_causes: Option<(bool, bool)>,
     clutch: Clutch<2>,
     registration: Registration,
     dt_s: f64,
@@ -193,13 +218,16 @@ impl<const N: usize> MasterCore<N> {
         };
         let plant = (config.device == Device::Sim)
             .then(|| TorquePlant::new(robot, q0, config.plant_substeps as usize));
+        let rule = LinkRule::new(config.watchdog_budget_ms, config.link_rule, config.rate_hz)?;
         Ok(Self {
             controller,
             plant,
             operator,
             machine: TeleopMachine::try_new(config.teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?,
-            watchdog: Watchdog::new(config.watchdog_timeout_s())?,
-            device_watchdog: Watchdog::new(config.watchdog_timeout_s())?,
+            link: LinkMonitor::new(rule),
+            device_link: LinkMonitor::new(rule),
+            stale_detect: None,
+            hold_causes: None,
             clutch: Clutch::new(),
             registration,
             dt_s: 1.0 / f64::from(config.rate_hz),
@@ -217,6 +245,64 @@ impl<const N: usize> MasterCore<N> {
     #[must_use]
     pub fn machine(&self) -> &TeleopMachine {
         &self.machine
+    }
+
+    /// The slave-state link's monitor.
+    #[must_use]
+    pub fn link(&self) -> &LinkMonitor {
+        &self.link
+    }
+
+    /// The external device link's monitor (`None` with the simulated device).
+    #[must_use]
+    pub fn device_link(&self) -> Option<&LinkMonitor> {
+        self.plant.is_none().then_some(&self.device_link)
+    }
+
+    /// The link worth reporting: the slave link, or the device link when that one is the
+    /// noisier (its budget is the larger).
+    #[must_use]
+    pub fn reported_link(&self) -> &LinkMonitor {
+        match self.device_link() {
+            Some(d) if d.budget_s() > self.link.budget_s() => d,
+            _ => &self.link,
+        }
+    }
+
+    /// Notes a link's events for the HOLD statistics.
+    fn note_link_events(&mut self, check: &LinkCheck) {
+        match check.event {
+            Some(LinkEvent::WentStale {
+                detect_latency_s,
+                budget_s,
+            }) => self.stale_detect = Some((detect_latency_s, budget_s)),
+            Some(LinkEvent::Recovered { cause, .. }) => {
+                if let Some((host, link)) = &mut self.hold_causes {
+                    match cause {
+                        GapCause::HostStall => *host = true,
+                        GapCause::Link => *link = true,
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Updates the HOLD statistics for a transition.
+    fn note_transition(&mut self, tr: &Transition) {
+        let hold = &mut self.stats.hold;
+        if tr.to == TeleopState::Hold {
+            hold.entries += 1;
+            self.hold_causes = (tr.reason == TransitionReason::LinkStale).then_some((false, false));
+            if let Some((detect_s, budget_s)) = self.stale_detect.take() {
+                hold.detect_ms_max = hold.detect_ms_max.max(detect_s * 1e3);
+                let over = (detect_s - budget_s) * 1e3;
+                hold.detect_over_budget_ms_max =
+                    Some(hold.detect_over_budget_ms_max.map_or(over, |m| m.max(over)));
+            }
+        } else if tr.from == TeleopState::Hold && self.hold_causes.take() == Some((true, false)) {
+            hold.entries_without_link_fault += 1;
+        }
     }
 
     /// The null-space law in use.
@@ -264,19 +350,25 @@ impl<const N: usize> MasterCore<N> {
         }
         // Links.
         if input.slave_is_new {
-            self.watchdog.feed(input.slave_arrival_s);
+            if let Some(st) = &input.slave {
+                self.link.feed(input.slave_arrival_s, st.seq, st.sent_ns);
+            }
         }
-        let link = match self.watchdog.check(input.now_s).status {
+        let check = self.link.check(input.now_s);
+        self.note_link_events(&check);
+        let link = match check.status {
             LinkStatus::Ok => LinkStatus::Ok,
             _ if input.slave_gone => LinkStatus::Lost,
             other => other,
         };
         let mut non_finite = false;
+        let mut device_fresh = true;
         let device_link = if self.plant.is_some() {
             LinkStatus::Ok
         } else {
             if input.device_is_new {
-                self.device_watchdog.feed(input.device_arrival_s);
+                let (seq, sent_ns) = input.device_seq_sent;
+                self.device_link.feed(input.device_arrival_s, seq, sent_ns);
             }
             if let Some((q, qd)) = input.device {
                 if q.len() == N && qd.len() == N {
@@ -286,7 +378,10 @@ impl<const N: usize> MasterCore<N> {
                     non_finite = true;
                 }
             }
-            self.device_watchdog.check(input.now_s).status
+            let device_check = self.device_link.check(input.now_s);
+            self.note_link_events(&device_check);
+            device_fresh = device_check.fresh;
+            device_check.status
         };
         if let Some(p) = &self.plant {
             self.q = p.state.q;
@@ -320,8 +415,12 @@ impl<const N: usize> MasterCore<N> {
             limit_violation: false,
             non_finite,
             peer_fault,
+            realign: false,
         };
         let mut transition = self.machine.step(t_s, &machine_input);
+        if let Some(tr) = &transition {
+            self.note_transition(tr);
+        }
         let mut state = self.machine.state();
         if state != TeleopState::Fault {
             self.reset_pending_until_s = None;
@@ -356,6 +455,7 @@ impl<const N: usize> MasterCore<N> {
                     ..machine_input
                 };
                 if let Some(tr) = self.machine.step(t_s, &fi) {
+                    self.note_transition(&tr);
                     transition = transition.or(Some(tr));
                     state = self.machine.state();
                 }
@@ -402,7 +502,9 @@ impl<const N: usize> MasterCore<N> {
             .clutch
             .update(self.clutch_pressed, [mapped.x, mapped.y])
             .unwrap_or([mapped.x, mapped.y]);
-        let v = if self.clutch_pressed {
+        // A device coasting (no fresh joint state) sends its last pose at zero velocity: the
+        // slave is never fed an old velocity.
+        let v = if self.clutch_pressed || !device_fresh {
             Vector2::zeros()
         } else {
             self.registration.vector_to_task(&xd)
@@ -653,5 +755,51 @@ mod tests {
         }
         let held_at = held_at.expect("went to hold");
         assert!(held_at - 0.999 <= 0.020, "{held_at}");
+    }
+
+    /// Slave states every ms with consecutive sequence numbers and send stamps, except in
+    /// `gaps` (start ms, length ms) where the slave sends nothing (its host stalled).
+    fn run_with_gaps(core: &mut MasterCore<4>, n: usize, gaps: &[(usize, usize)]) {
+        let mut seq = 0;
+        for k in 0..n {
+            let t = k as f64 * 1e-3;
+            let silent = gaps.iter().any(|&(a, len)| (a..a + len).contains(&k));
+            if !silent {
+                seq += 1;
+            }
+            let input = MasterInput {
+                slave: Some(SlaveState {
+                    seq,
+                    sent_ns: (t * 1e9) as u64,
+                    ..slave_state(protocol::TeleopState::Enabled)
+                }),
+                slave_is_new: !silent,
+                slave_arrival_s: t,
+                now_s: t,
+                ..MasterInput::default()
+            };
+            core.step(t, &input, 0);
+        }
+    }
+
+    /// A 15 ms pause of the slave states is coasted (no HOLD); a 40 ms one HOLDs (the budget
+    /// stays 20 ms until the first stall is seen) and, since the slave itself sent nothing and
+    /// nothing was lost, counts as a HOLD without a link fault; after it the budget covers
+    /// such pauses, so the next 40 ms one is coasted.
+    #[test]
+    fn brief_slave_pauses_are_coasted_and_holds_classified() {
+        let mut core = core();
+        run_with_gaps(&mut core, 1000, &[(600, 15)]);
+        assert_eq!(core.machine().state(), TeleopState::Enabled);
+        assert_eq!(core.stats.hold.entries, 0);
+        assert_eq!(core.link().stats().gaps_coasted, 1);
+        let mut core = self::core();
+        run_with_gaps(&mut core, 3000, &[(1000, 40), (2000, 40)]);
+        assert_eq!(core.machine().state(), TeleopState::Enabled);
+        let h = core.stats.hold;
+        assert_eq!((h.entries, h.entries_without_link_fault), (1, 1), "{h:?}");
+        assert!(h.detect_ms_max <= 20.0, "{h:?}");
+        assert!(core.link().stats().too_noisy);
+        assert_eq!(core.link().stats().gaps_coasted, 1);
     }
 }

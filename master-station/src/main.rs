@@ -42,6 +42,7 @@ use protocol::{
 };
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
+use station_runtime::link::LinkHealthSnapshot;
 use station_runtime::net::{NetArgs, Transport};
 use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
@@ -49,9 +50,9 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkSummary, RejectReason, RxCounters, StationArgs, check_duration, init_tracing,
-    load_config, print_ignoring_broken_pipe, spawn_recorder_feeder, station_tokio_runtime,
-    stop_on_signals, write_json, write_transitions,
+    BurstLog, LinkHealthReporter, LinkSummary, RejectReason, RxCounters, StationArgs,
+    check_duration, init_tracing, load_config, print_ignoring_broken_pipe, spawn_recorder_feeder,
+    station_tokio_runtime, stop_on_signals, write_json, write_link_rule, write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition, TransitionReason};
@@ -90,6 +91,9 @@ struct Cli {
 
 /// Without any slave state for this long, the master logs that it sees no slave.
 const NO_SLAVE_WARNING_AFTER: Duration = Duration::from_secs(2);
+
+/// The control thread hands the link health to the heartbeat task every this many cycles.
+const HEALTH_EVERY_CYCLES: u64 = 10;
 
 const STATE_NAMES: [TeleopState; 5] = [
     TeleopState::Disabled,
@@ -473,6 +477,24 @@ async fn run<const N: usize>(
     )?;
     let outbox_counters = Arc::clone(outbox.counters());
 
+    let health_key = keys::link_health(&rig, StationRole::Master);
+    let health_pub = session
+        .declare_publisher(health_key.clone())
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::InteractiveHigh)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("declaring publisher {health_key}"))?;
+    // Link health: control thread -> latest buffer -> heartbeat task.
+    let (mut health_w, mut health_r) = handover::latest(LinkHealthSnapshot::default());
+    let mut health = LinkHealthReporter::new(
+        StationRole::Master,
+        match config.device {
+            Device::Sim => "slave",
+            Device::External => "slave or device",
+        },
+    );
+
     // Heartbeat task; it also reports changes of the slave-ME freshness in the log.
     let state_now = Arc::new(AtomicU8::new(0));
     let me_stale = Arc::new(AtomicBool::new(true));
@@ -496,6 +518,12 @@ async fn run<const N: usize>(
         while !hb_stop.is_stopped() {
             tick.tick().await;
             seq += 1;
+            let snapshot = health_r.read();
+            if snapshot.is_published() {
+                if let Some(bytes) = health.report(&snapshot.value, unix_time_ns()) {
+                    let _ = health_pub.put(bytes).await;
+                }
+            }
             // An unreachable or absent slave leaves the master safely disengaged; say so once.
             if !reported_no_slave
                 && started.elapsed() > NO_SLAVE_WARNING_AFTER
@@ -605,11 +633,19 @@ async fn run<const N: usize>(
                     let d = dev_reader.read();
                     if d.is_published() {
                         input.device = Some((d.value.q_rad, d.value.qd_radps));
+                        input.device_seq_sent = (d.value.seq, d.value.sent_ns);
                         input.device_is_new = d.is_new;
                         input.device_arrival_s = d.stamp_ns as f64 * 1e-9;
                     }
                 }
                 let out = core.step(tick.t_s, &input, unix_time_ns());
+                if tick.cycle % HEALTH_EVERY_CYCLES == 0 {
+                    let h = core.stats.hold;
+                    health_w.publish(
+                        core.reported_link()
+                            .snapshot(h.entries, h.entries_without_link_fault),
+                    );
+                }
                 outbox.send(0, &Message::Setpoint(out.setpoint));
                 if external {
                     torque_seq += 1;
@@ -711,6 +747,9 @@ async fn run<const N: usize>(
             "travelled_m": core.travelled_m(),
             "work_j": st.work_j,
         },
+        "hold": st.hold,
+        "link_rule": core.link().stats(),
+        "device_link_rule": core.device_link().map(|l| *l.stats()),
         "control_errors": st.control_errors,
         "refused_resets": st.refused_resets,
         "device_rejected": dev_rejected.load(Ordering::Relaxed),
@@ -767,6 +806,15 @@ async fn run<const N: usize>(
         slave_lost_events.load(Ordering::Relaxed),
         st.me_stale_ticks
     );
+    let _ = writeln!(
+        text,
+        "hold      {} entries ({} without a link fault), detect max {:.1} ms",
+        st.hold.entries, st.hold.entries_without_link_fault, st.hold.detect_ms_max
+    );
+    write_link_rule(&mut text, core.link().stats(), "slave");
+    if let Some(d) = core.device_link() {
+        write_link_rule(&mut text, d.stats(), "device");
+    }
     write_transitions(&mut text, core.machine().state(), &transitions);
     print_ignoring_broken_pipe(&text);
     Ok(())

@@ -32,5 +32,5 @@ pub use rt::{LoopStats, RtLoop, RtSettings, StopFlag, Tick, apply_rt_settings};
 pub use stats::{LatencyHistogram, Percentiles};
 pub use teleop::{
     Clutch, LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition,
-    TransitionReason, Watchdog,
+    TransitionReason,
 };

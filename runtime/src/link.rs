@@ -273,12 +273,19 @@ pub struct LinkRuleStats {
 /// let rule = LinkRule::new(20.0, LinkRuleSettings::default(), 1000).unwrap();
 /// let mut link = LinkMonitor::new(rule);
 /// link.feed(1.000, 1, 1_000_000_000);
-/// assert!(link.check(1.0005).fresh);
-/// // 10 ms without a message: coasting (ok, not fresh), no HOLD.
-/// let c = link.check(1.010);
-/// assert_eq!((c.status, c.fresh), (LinkStatus::Ok, false));
-/// // 18 ms: stale (the budget minus two periods), on a quiet host.
-/// assert_eq!(link.check(1.018).status, LinkStatus::Stale);
+/// assert!(link.check(1.000).fresh);
+/// // Checked every ms (a 1 kHz loop on time) with no new message:
+/// let status = |c: station_runtime::link::LinkCheck| (c.status, c.fresh);
+/// assert_eq!(status(link.check(1.001)), (LinkStatus::Ok, true));
+/// link.check(1.002);
+/// for k in 3..18 {
+///     // coasting: ok, not fresh; no HOLD
+///     assert_eq!(status(link.check(1.0 + k as f64 * 1e-3)), (LinkStatus::Ok, false));
+/// }
+/// // 18 ms: stale (the budget minus two periods) on a quiet host.
+/// let c = link.check(1.018);
+/// assert_eq!(c.status, LinkStatus::Stale);
+/// assert!(matches!(c.event, Some(LinkEvent::WentStale { .. })));
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkMonitor {
@@ -995,6 +1002,10 @@ mod tests {
             budget_s: 0.020,
             ..noisy
         };
-        assert!(n.update(200.0, &fixed, "slave").unwrap().contains("not adaptive"));
+        assert!(
+            n.update(200.0, &fixed, "slave")
+                .unwrap()
+                .contains("not adaptive")
+        );
     }
 }

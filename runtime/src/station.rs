@@ -215,7 +215,7 @@ pub fn validate_rig_and_rate(rig: &str, rate_hz: u32) -> Result<(), ConfigError>
 
 /// The other checks every station configuration shares (after [`validate_rig_and_rate`] and
 /// its own): RK4 substeps in 1..=100, a watchdog budget of more than two control periods at
-/// `rate_hz` (see [`watchdog_timeout_s`]), and the `[publisher]` and `[teleop]` sections.
+/// `rate_hz` (the link rule's timeout is the budget minus two periods), and the `[publisher]` and `[teleop]` sections.
 pub fn validate_shared_settings(
     rate_hz: u32,
     watchdog_budget_ms: f64,
@@ -246,13 +246,6 @@ pub fn validate_shared_settings(
         field: "teleop",
         why: e.to_string(),
     })
-}
-
-/// Watchdog timeout, s, for a budget of `watchdog_budget_ms` at `rate_hz`: the budget minus
-/// two control periods, so that detection lands inside the budget.
-#[must_use]
-pub fn watchdog_timeout_s(watchdog_budget_ms: f64, rate_hz: u32) -> f64 {
-    watchdog_budget_ms * 1e-3 - 2.0 / f64::from(rate_hz)
 }
 
 /// Rejects messages that spent much longer on the way than the fastest recent ones, without
@@ -584,7 +577,10 @@ pub fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &str) {
         "fixed".to_owned()
     };
     let noisy = if stats.too_noisy {
-        format!("host too noisy for the budget during {:.1} s", stats.too_noisy_s)
+        format!(
+            "host too noisy for the budget during {:.1} s",
+            stats.too_noisy_s
+        )
     } else {
         "host quiet enough for the budget".to_owned()
     };
@@ -690,12 +686,6 @@ mod tests {
             ..TeleopConfig::default()
         };
         assert_eq!(check(1000, 20.0, 2, &publisher, &loose), Err("teleop"));
-    }
-
-    #[test]
-    fn watchdog_timeout_is_the_budget_minus_two_periods() {
-        assert!((watchdog_timeout_s(20.0, 1000) - 0.018).abs() < 1e-12);
-        assert!((watchdog_timeout_s(50.0, 100) - 0.030).abs() < 1e-12);
     }
 
     #[test]

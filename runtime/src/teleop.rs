@@ -1,4 +1,4 @@
-//! Teleoperation state machine, clutch and watchdog, in pure code.
+//! Teleoperation state machine and clutch, in pure code (the link watchdog is [`crate::link`]).
 //!
 //! Nothing here reads a clock: time comes in as seconds (`t_s`, any monotonic origin), so the
 //! same code runs in real time on both stations, faster than real time in the simulator and
@@ -171,13 +171,14 @@ pub struct Transition {
     pub reason: TransitionReason,
 }
 
-/// Link health as seen by the station (from a [`Watchdog`] and the peer's liveliness).
+/// Link health as seen by the station (from a [`crate::link::LinkMonitor`] and the peer's
+/// liveliness).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LinkStatus {
-    /// A valid message arrived within the watchdog timeout.
+    /// A valid message arrived within the HOLD budget (fresh, or coasting).
     Ok,
-    /// The last valid message is older than the watchdog timeout.
+    /// The last valid message is older than the HOLD budget.
     Stale,
     /// The peer is known to be gone, or nothing was ever received.
     Lost,
@@ -703,149 +704,6 @@ fn sub<const N: usize>(a: [f64; N], b: [f64; N]) -> [f64; N] {
     out
 }
 
-/// Watchdog over the last valid message: stale once `timeout_s` has elapsed without one.
-///
-/// Detection happens on the first [`Watchdog::check`] at or after `last_rx + timeout_s`, so the
-/// detection latency is at most `timeout_s` plus one check period. To guarantee a budget `B`
-/// (e.g. "HOLD within 20 ms") with checks every `dt`, configure `timeout_s = B - dt`.
-///
-/// ```
-/// use station_runtime::teleop::{LinkStatus, Watchdog, WatchdogEvent};
-///
-/// let mut w = Watchdog::new(0.020).unwrap();
-/// assert_eq!(w.check(0.0).status, LinkStatus::Lost); // nothing received yet
-/// w.feed(1.000);
-/// assert_eq!(w.check(1.019).status, LinkStatus::Ok);
-/// let c = w.check(1.021);
-/// assert_eq!(c.status, LinkStatus::Stale);
-/// let Some(WatchdogEvent::WentStale { detect_latency_s }) = c.event else { panic!() };
-/// assert!((detect_latency_s - 0.021).abs() < 1e-9);
-/// ```
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Watchdog {
-    timeout_s: f64,
-    last_rx_s: Option<f64>,
-    stale_since_s: Option<f64>,
-    reported_stale: bool,
-}
-
-/// Result of [`Watchdog::check`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct WatchdogCheck {
-    /// Link health (`Lost` until the first valid message).
-    pub status: LinkStatus,
-    /// Age of the last valid message, seconds (`None` before the first).
-    pub age_s: Option<f64>,
-    /// Set on the check where the status changed.
-    pub event: Option<WatchdogEvent>,
-}
-
-/// A change of watchdog status.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum WatchdogEvent {
-    /// The link just went stale; `detect_latency_s` is the time from the last valid message to
-    /// this detection (what a summary's `hold.detect_ms_max` reports).
-    WentStale {
-        /// Seconds from the last valid message to the detection.
-        detect_latency_s: f64,
-    },
-    /// A valid message arrived after the link was stale.
-    Recovered {
-        /// Seconds between the last message before the outage and the one that ended it.
-        outage_s: f64,
-    },
-}
-
-impl Watchdog {
-    /// Default timeout: 20 ms.
-    pub const DEFAULT_TIMEOUT_S: f64 = 0.020;
-
-    /// A watchdog with `timeout_s` (finite, > 0).
-    pub fn new(timeout_s: f64) -> Result<Self, TeleopConfigError> {
-        if !(timeout_s.is_finite() && timeout_s > 0.0) {
-            return Err(TeleopConfigError::NotPositive {
-                name: "watchdog_timeout_s",
-                value: timeout_s,
-            });
-        }
-        Ok(Self {
-            timeout_s,
-            last_rx_s: None,
-            stale_since_s: None,
-            reported_stale: false,
-        })
-    }
-
-    /// The timeout, seconds.
-    #[must_use]
-    pub const fn timeout_s(&self) -> f64 {
-        self.timeout_s
-    }
-
-    /// Time of the last valid message, seconds.
-    #[must_use]
-    pub const fn last_rx_s(&self) -> Option<f64> {
-        self.last_rx_s
-    }
-
-    /// Records a valid message received at `t_s` (older or non-finite times are ignored).
-    pub fn feed(&mut self, t_s: f64) {
-        if !t_s.is_finite() {
-            return;
-        }
-        match self.last_rx_s {
-            Some(last) if t_s < last => {}
-            _ => self.last_rx_s = Some(t_s),
-        }
-    }
-
-    /// Forgets every message (status `Lost` until the next one).
-    pub fn reset(&mut self) {
-        self.last_rx_s = None;
-        self.stale_since_s = None;
-        self.reported_stale = false;
-    }
-
-    /// Status at `now_s`; stale when the last valid message is at least `timeout_s` old.
-    #[must_use]
-    pub fn status(&self, now_s: f64) -> LinkStatus {
-        match self.last_rx_s {
-            None => LinkStatus::Lost,
-            Some(last) if now_s - last >= self.timeout_s => LinkStatus::Stale,
-            Some(_) => LinkStatus::Ok,
-        }
-    }
-
-    /// Status at `now_s`, with an event on the check where it changed between ok and stale.
-    pub fn check(&mut self, now_s: f64) -> WatchdogCheck {
-        let status = self.status(now_s);
-        let age_s = self.last_rx_s.map(|last| (now_s - last).max(0.0));
-        let event = match (status, self.reported_stale) {
-            (LinkStatus::Stale, false) => {
-                self.reported_stale = true;
-                self.stale_since_s = self.last_rx_s;
-                Some(WatchdogEvent::WentStale {
-                    detect_latency_s: age_s.unwrap_or(0.0),
-                })
-            }
-            (LinkStatus::Ok, true) => {
-                self.reported_stale = false;
-                let outage_s = match (self.stale_since_s.take(), self.last_rx_s) {
-                    (Some(before), Some(after)) => after - before,
-                    _ => 0.0,
-                };
-                Some(WatchdogEvent::Recovered { outage_s })
-            }
-            _ => None,
-        };
-        WatchdogCheck {
-            status,
-            age_s,
-            event,
-        }
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -1004,10 +862,13 @@ mod tests {
         );
         // Ignored outside ENABLED; ALIGNING ends as usual.
         assert_eq!(
-            m.step(1.1, &TeleopInput {
-                alignment_error_m: 1.0,
-                ..realign
-            }),
+            m.step(
+                1.1,
+                &TeleopInput {
+                    alignment_error_m: 1.0,
+                    ..realign
+                }
+            ),
             None
         );
         assert_eq!(m.step(1.2, &input()).map(|t| t.to), Some(S::Enabled));
@@ -1436,55 +1297,5 @@ mod tests {
         assert_eq!(c.update(true, [2.0]).unwrap(), [2.0]);
         assert_eq!(c.update(true, [3.0]).unwrap(), [2.0]);
         assert_eq!(c.update(false, [4.0]).unwrap(), [2.0]);
-    }
-
-    #[test]
-    fn watchdog_detects_within_timeout_plus_one_tick() {
-        let mut w = Watchdog::new(Watchdog::DEFAULT_TIMEOUT_S).unwrap();
-        let dt = 0.001;
-        let mut detected = None;
-        // Messages every tick until t = 0.5 s, then nothing.
-        for k in 0..1000 {
-            let t = f64::from(k) * dt;
-            if t <= 0.5 {
-                w.feed(t);
-            }
-            let c = w.check(t);
-            if let Some(WatchdogEvent::WentStale { detect_latency_s }) = c.event {
-                detected = Some((t, detect_latency_s));
-                break;
-            }
-            assert_eq!(c.status, LinkStatus::Ok, "t = {t}");
-        }
-        let (t, latency) = detected.unwrap();
-        assert!(
-            latency >= 0.020 - 1e-9 && latency <= 0.020 + dt + 1e-9,
-            "{latency}"
-        );
-        assert!((t - 0.5 - latency).abs() < 1e-9);
-        // Only one event per outage.
-        assert_eq!(w.check(t + dt).event, None);
-        // Recovery reports the outage.
-        w.feed(0.6);
-        let c = w.check(0.6);
-        assert_eq!(c.status, LinkStatus::Ok);
-        match c.event {
-            Some(WatchdogEvent::Recovered { outage_s }) => assert!((outage_s - 0.1).abs() < 1e-9),
-            other => panic!("{other:?}"),
-        }
-    }
-
-    #[test]
-    fn watchdog_validates_and_ignores_bad_feeds() {
-        assert!(Watchdog::new(0.0).is_err());
-        assert!(Watchdog::new(f64::NAN).is_err());
-        let mut w = Watchdog::new(0.01).unwrap();
-        assert_eq!(w.check(5.0).status, LinkStatus::Lost);
-        w.feed(1.0);
-        w.feed(f64::NAN);
-        w.feed(0.5); // out of order: ignored
-        assert_eq!(w.last_rx_s(), Some(1.0));
-        w.reset();
-        assert_eq!(w.status(1.0), LinkStatus::Lost);
     }
 }
