@@ -22,9 +22,11 @@
 //!    within the budget plus this station's own stall at that moment.
 //! 4. **The budget follows the hosts' measured noise, within bounds.** The budget is the
 //!    configured one (20 ms by default) unless the stalls measured in the last minute need
-//!    more: `budget = clamp(1.5 * stall_max + 2 periods, configured, budget_max)`, where
+//!    more: `budget = clamp(2 * stall_max + 2 periods, configured, budget_max)`, where
 //!    `stall_max` is the larger of this station's own loop stall and the peer's (the interval
-//!    between two consecutive peer messages as the peer stamped them, `sent_ns`). It rises at
+//!    between two consecutive peer messages as the peer stamped them, `sent_ns`). Twice the
+//!    stall, because a gap can be a stall of the sender and one of the receiver back to back
+//!    (measured: 48 ms gaps on a host whose single stalls stayed under 25 ms). It rises at
 //!    once on a stall and falls back one minute after the last one (hysteresis: a noisy host
 //!    stays "noisy" for a minute). A lost or cut link cannot raise it: a cut loses or delays
 //!    messages, it neither makes the peer stamp consecutive messages far apart nor makes this
@@ -40,7 +42,7 @@
 //! instead of the joint position at the HOLD entry, at most the tracking error apart). The
 //! budget only decides when the station *declares* the link stale (joints frozen, operator
 //! informed, re-alignment required). That declaration comes within the configured budget on a
-//! host whose loops stall less than `(budget - 2 periods) / 1.5` (12 ms for the default 20 ms at
+//! host whose loops stall less than `(budget - 2 periods) / 2` (9 ms for the default 20 ms at
 //! 1 kHz), and never later than `budget_max` plus the station's own stall. Messages queued
 //! behind an outage are rejected before they get here (the stations' staleness filter), so a
 //! resumed link never replays old commands.
@@ -90,7 +92,7 @@ pub struct LinkRule {
 
 impl LinkRule {
     /// The budget is `NOISE_FACTOR * stall_max + 2 periods` when that exceeds the configured one.
-    pub const NOISE_FACTOR: f64 = 1.5;
+    pub const NOISE_FACTOR: f64 = 2.0;
     /// Length of one noise-window bucket, s.
     pub const BUCKET_S: f64 = 10.0;
     /// Buckets in the noise window (6 x 10 s: the last minute).
@@ -637,12 +639,19 @@ impl NoiseNotice {
             } else {
                 "HOLD budget kept (not adaptive): brief gaps will cost a HOLD".to_owned()
             };
+            let peer_part = if snapshot.peer_stall_s > 0.0 {
+                format!(
+                    " and the {peer}'s messages came up to {:.1} ms apart",
+                    ms(snapshot.peer_stall_s)
+                )
+            } else {
+                String::new()
+            };
             format!(
                 "host too noisy for the {:.0} ms HOLD budget: this station's loop stalled up to \
-                 {:.1} ms and the {peer}'s messages came up to {:.1} ms apart in the last 60 s; {what}",
+                 {:.1} ms{peer_part} in the last 60 s; {what}",
                 ms(snapshot.budget_configured_s),
                 ms(snapshot.own_stall_s),
-                ms(snapshot.peer_stall_s),
             )
         } else {
             format!(
@@ -827,9 +836,9 @@ mod tests {
             "{c:?}"
         );
         assert_eq!(link.stats().stale_events_host_stall, 1);
-        // The budget now covers such stalls: 1.5 x 31 ms + 2 ms.
+        // The budget now covers such stalls: 2 x 31 ms + 2 ms.
         let b = link.budget_s();
-        assert!((b - (1.5 * 0.031 + 0.002)).abs() < 1e-6, "{b}");
+        assert!((b - (2.0 * 0.031 + 0.002)).abs() < 1e-6, "{b}");
         assert!(link.too_noisy());
         // The same stall again: coasted.
         let (seq, t) = steady(&mut link, seq + 1, t + MS, 100);
