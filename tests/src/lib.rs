@@ -11,7 +11,7 @@
 //! `--workspace` (or build the stations first). Set `STATION_BIN_DIR` to use binaries from
 //! elsewhere.
 
-use std::net::TcpListener;
+use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Mutex, MutexGuard, OnceLock};
@@ -105,7 +105,10 @@ pub fn free_port() -> Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
-/// A station process; killed on drop if still running.
+/// A station process. Dropped while still running it is stopped the way its operator would
+/// stop it (SIGCONT, then SIGTERM, so it writes its summary and recording), and killed only if
+/// it has not exited within [`Station::GRACE`]; so a test that fails half-way still leaves its
+/// summaries behind.
 pub struct Station {
     /// The child.
     pub child: Child,
@@ -118,6 +121,9 @@ pub struct Station {
 }
 
 impl Station {
+    /// How long a dropped station may take to exit after SIGTERM before it is killed.
+    pub const GRACE: Duration = Duration::from_secs(5);
+
     /// Starts `binary` with `args`, stdout/stderr into files in `dir`.
     pub fn start(binary: &str, name: &str, args: &[String], dir: &Path) -> Result<Self> {
         let stdout_path = dir.join(format!("{name}.stdout"));
@@ -150,6 +156,11 @@ impl Station {
         Ok(())
     }
 
+    /// Whether the process is still running (not yet exited).
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
     /// Waits for the process to exit (at most `timeout`) and returns whether it succeeded.
     pub fn wait(&mut self, timeout: Duration) -> Result<bool> {
         let start = Instant::now();
@@ -169,6 +180,43 @@ impl Station {
         }
     }
 
+    /// Stops the station as its operator would (SIGTERM: it finishes its recording and writes
+    /// its summary), waits at most `timeout` and returns whether it exited successfully.
+    pub fn stop(&mut self, timeout: Duration) -> Result<bool> {
+        if self.running() {
+            self.signal("TERM")?;
+        }
+        self.wait(timeout)
+    }
+
+    /// Polls (every 10 ms, at most `timeout`) until something accepts TCP connections on
+    /// `127.0.0.1:<port>`: the station's listener is up. Fails at once, with its logs, if the
+    /// station exits first.
+    pub fn wait_listening(&mut self, port: u16, timeout: Duration) -> Result<()> {
+        let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+        let start = Instant::now();
+        loop {
+            if TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
+                return Ok(());
+            }
+            if !self.running() {
+                bail!(
+                    "{} exited before listening on port {port}\n{}",
+                    self.name,
+                    self.logs()
+                );
+            }
+            if start.elapsed() > timeout {
+                bail!(
+                    "{} was not listening on port {port} after {timeout:?}\n{}",
+                    self.name,
+                    self.logs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
     /// Its stdout and stderr so far, for failure messages.
     #[must_use]
     pub fn logs(&self) -> String {
@@ -183,10 +231,32 @@ impl Station {
 
 impl Drop for Station {
     fn drop(&mut self) {
+        if !self.running() {
+            return;
+        }
         let _ = self.signal("CONT");
+        let _ = self.signal("TERM");
+        let start = Instant::now();
+        while self.running() && start.elapsed() < Self::GRACE {
+            std::thread::sleep(Duration::from_millis(20));
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// How long a station may take to write its summary and exit after SIGTERM.
+pub const STOP: Duration = Duration::from_secs(30);
+
+/// Stops `stations` in order (SIGTERM, each waited for up to [`STOP`]; masters before the
+/// slave, as when their durations end), requiring each to exit successfully.
+pub fn stop_all(stations: &mut [&mut Station]) -> Result<()> {
+    for st in stations.iter_mut() {
+        if !st.stop(STOP)? {
+            bail!("{} exited with an error", st.name);
+        }
+    }
+    Ok(())
 }
 
 /// Reads a JSON summary file.
@@ -196,7 +266,7 @@ pub fn read_json(path: &Path) -> Result<serde_json::Value> {
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }
 
-/// The `(from, to, reason)` triples of a summary's `state_transitions`.
+/// The `(from, to, reason, t_s)` of each entry of a summary's `state_transitions`.
 #[must_use]
 pub fn transitions(summary: &serde_json::Value) -> Vec<(String, String, String, f64)> {
     summary["state_transitions"]
@@ -215,6 +285,15 @@ pub fn transitions(summary: &serde_json::Value) -> Vec<(String, String, String, 
         })
         .unwrap_or_default()
 }
+
+/// `--duration` of a station that the test stops itself ([`Station::stop`]) once its scenario
+/// is done: only a cap, so that a station outlives no hung test by long.
+pub const CAP_S: f64 = 90.0;
+
+/// Generous timeout of a wait for something the stations do in well under a second on a quiet
+/// host (start, engage, align 7 mm, fault, reset): a noisy host stretches that, and a failure
+/// after it says what the stations did.
+pub const WAIT: Duration = Duration::from_secs(20);
 
 /// A slave station config that starts 7 mm from the W path's first point, so alignment takes
 /// a fraction of a second instead of the ~10 s from the paper's start point.

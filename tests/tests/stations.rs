@@ -255,7 +255,7 @@ fn killed_slave_is_reported_by_master() -> Result<()> {
     std::thread::sleep(Duration::from_millis(300));
     let mut m = master(dir.path(), port, 4.0, "master", &[])?;
     std::thread::sleep(Duration::from_millis(2000));
-    drop(s); // SIGKILL
+    s.signal("KILL")?;
     assert!(m.wait(Duration::from_secs(30))?, "{}", m.logs());
     let ms = read_json(&dir.path().join("master.json"))?;
     let mt = transitions(&ms);
