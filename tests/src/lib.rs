@@ -1,6 +1,8 @@
 //! Harness for tests and benches that run the real station binaries: locating (and if needed
 //! building) them, free loopback ports, child processes that are always cleaned up, signals,
-//! and summary files.
+//! summary files; the test's own Zenoh session beside the stations ([`Monitor`]); what the
+//! tests conclude from the stations' own reports ([`Timeline`], [`Delivery`], [`hold_runs`]);
+//! and what a failure message says about the stations ([`diagnose`], [`station_line`]).
 //!
 //! The binaries are found next to the running test executable (`target/<profile>/`). Cargo
 //! builds them before the tests under `cargo test --workspace` (the way CI runs). When they
@@ -10,6 +12,14 @@
 //! and rebuild the whole dependency tree; so after editing a station, run the tests with
 //! `--workspace` (or build the stations first). Set `STATION_BIN_DIR` to use binaries from
 //! elsewhere.
+
+mod analysis;
+mod diagnose;
+mod monitor;
+
+pub use analysis::{Delivery, HoldRun, Step, Timeline, hold_runs, slave_speed, ticks_at_least};
+pub use diagnose::{diagnose, diagnosed, station_line};
+pub use monitor::{Monitor, Motion, Seen};
 
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
@@ -107,8 +117,8 @@ pub fn free_port() -> Result<u16> {
 
 /// A station process. Dropped while still running it is stopped the way its operator would
 /// stop it (SIGCONT, then SIGTERM, so it writes its summary and recording), and killed only if
-/// it has not exited within [`Station::GRACE`]; so a test that fails half-way still leaves its
-/// summaries behind.
+/// it has not exited within [`Station::GRACE`]; so a test that fails half-way still leaves the
+/// summaries [`diagnose`] reads.
 pub struct Station {
     /// The child.
     pub child: Child,
@@ -343,6 +353,59 @@ pub fn start_master(
     ]);
     a.extend(args(extra));
     Station::start("master-station", name, &a, dir)
+}
+
+/// The loopback ports of a pair: the slave listens on `slave`, the master on `master` (besides
+/// connecting to the slave), so that the test's [`Monitor`] and `teleop-ctl` reach each
+/// station over a link of their own.
+#[derive(Debug, Clone, Copy)]
+pub struct Ports {
+    /// The slave's listening port.
+    pub slave: u16,
+    /// The master's listening port.
+    pub master: u16,
+}
+
+impl Ports {
+    /// Two distinct free ports (both probe sockets are bound at once).
+    pub fn free() -> Result<Self> {
+        let a = TcpListener::bind("127.0.0.1:0").context("binding a probe socket")?;
+        let b = TcpListener::bind("127.0.0.1:0").context("binding a probe socket")?;
+        Ok(Self {
+            slave: a.local_addr()?.port(),
+            master: b.local_addr()?.port(),
+        })
+    }
+
+    /// `--connect tcp/127.0.0.1:<port>` for both, for `teleop-ctl`.
+    #[must_use]
+    pub fn connect_args(&self) -> Vec<String> {
+        [self.slave, self.master]
+            .iter()
+            .flat_map(|p| ["--connect".to_owned(), format!("tcp/127.0.0.1:{p}")])
+            .collect()
+    }
+}
+
+/// Starts a pair and the test's monitor, each once the one before is ready: the slave
+/// (`slave_toml`, `slave_extra`) until it listens, then the master (`master_name`, listening
+/// on `ports.master`, `master_extra`) until it listens, then a [`Monitor`] connected to both.
+/// Both stations run until the test stops them ([`CAP_S`] at most).
+pub fn start_pair(
+    dir: &Path,
+    ports: Ports,
+    (slave_toml, slave_extra): (&str, &[&str]),
+    (master_name, master_extra): (&str, &[&str]),
+) -> Result<(Station, Station, Monitor)> {
+    let mut s = start_slave(dir, ports.slave, CAP_S, slave_toml, slave_extra)?;
+    s.wait_listening(ports.slave, WAIT)?;
+    let listen = format!("tcp/127.0.0.1:{}", ports.master);
+    let mut extra = vec!["--listen", listen.as_str()];
+    extra.extend_from_slice(master_extra);
+    let mut m = start_master(dir, ports.slave, CAP_S, master_name, &extra)?;
+    m.wait_listening(ports.master, WAIT)?;
+    let mon = Monitor::connect(&[ports.slave, ports.master])?;
+    Ok((s, m, mon))
 }
 
 /// Writes `text` to `dir/name` and returns the path.
