@@ -1,39 +1,33 @@
 //! End-to-end tests of the operator paths with the real binaries: `slave-station` (listens),
-//! `master-station` (connects) and the operator console `teleop-ctl` (connects), all on
-//! loopback with a free port. The test also opens its own Zenoh session (a [`Monitor`]) that
-//! subscribes the setpoints (with the master's state and the clutch flag) and the slave states
-//! at 1 kHz, stamped on one clock, and, for `--device external`, plays the master device.
-//! They run one at a time (see [`integration_tests::serial`]).
+//! `master-station` (connects to it, and listens too) and the operator console `teleop-ctl`
+//! (connects to both), all on loopback with free ports. The test also opens its own Zenoh
+//! session (a [`Monitor`], linked to both stations) that subscribes the setpoints (with the
+//! master's state and the clutch flag) and the slave states at 1 kHz, stamped on one clock,
+//! and, for `--device external`, plays the master device. Every step waits for what the
+//! stations report (counted in master ticks where the scenario is "for a while"), the stations
+//! run until the test stops them, counts are checked against what the stations' loops ran and
+//! the time they spent in each state, and every failure says what the stations did
+//! ([`diagnose`]). They run one at a time (see [`integration_tests::serial`]).
 
 use std::path::Path;
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use control::nalgebra::{SVector, Vector2};
 use integration_tests::{
-    SLAVE_NEAR_START_TOML, Station, bin, free_port, read_json, serial, start_master, start_slave,
+    Delivery, Monitor, Motion, Ports, SLAVE_NEAR_START_TOML, Station, Timeline, WAIT, bin,
+    diagnose, diagnosed, read_json, serial, start_pair, station_line, stop_all, ticks_at_least,
     transitions,
 };
-use protocol::keys::{self, Rig};
-use protocol::{
-    DeviceJointState, DeviceTorque, JointVec, Message, Setpoint, SlaveState, TeleopState,
-    decode_as, encode_to_vec,
-};
+use protocol::{Setpoint, SlaveState, StationRole, TeleopState};
 
-fn slave(dir: &Path, port: u16, duration: f64, config: &str) -> Result<Station> {
-    start_slave(dir, port, duration, config, &[])
-}
+/// Timeout of a wait for a number of master ticks (at 1 kHz: a few seconds on a quiet host).
+const TICKS_WAIT: Duration = Duration::from_secs(60);
 
-fn master(dir: &Path, port: u16, duration: f64, extra: &[&str]) -> Result<Station> {
-    start_master(dir, port, duration, "master", extra)
-}
-
-/// Runs `teleop-ctl --connect tcp/127.0.0.1:<port> <a...>` and requires success.
-fn ctl(port: u16, a: &[&str]) -> Result<()> {
+/// Runs `teleop-ctl` connected to both stations with `a...` and requires success.
+fn ctl(ports: Ports, a: &[&str]) -> Result<()> {
     let out = std::process::Command::new(bin("teleop-ctl")?)
-        .arg("--connect")
-        .arg(format!("tcp/127.0.0.1:{port}"))
+        .args(ports.connect_args())
         .args(a)
         .output()
         .context("running teleop-ctl")?;
@@ -46,238 +40,52 @@ fn ctl(port: u16, a: &[&str]) -> Result<()> {
     Ok(())
 }
 
-/// Starts the slave (listening, `slave_config`, `slave_s` seconds), then the master
-/// (connecting, `master_s` seconds, `master_extra` flags), then the test's [`Monitor`].
+/// Starts the slave (`slave_config`), the master (`master_extra` flags) and the test's
+/// [`Monitor`], as [`start_pair`] does; both run until the test stops them.
 fn start(
     dir: &Path,
-    port: u16,
-    (slave_config, slave_s): (&str, f64),
-    (master_s, master_extra): (f64, &[&str]),
+    ports: Ports,
+    slave_config: &str,
+    master_extra: &[&str],
 ) -> Result<(Station, Station, Monitor)> {
-    let s = slave(dir, port, slave_s, slave_config)?;
-    std::thread::sleep(Duration::from_millis(300));
-    let m = master(dir, port, master_s, master_extra)?;
-    let mon = Monitor::connect(port)?;
-    Ok((s, m, mon))
+    start_pair(dir, ports, (slave_config, &[]), ("master", master_extra))
 }
 
-/// Waits (at most 8 s) until both stations report ENABLED; the master's logs on failure.
-fn wait_enabled(mon: &Monitor, m: &Station) -> Result<f64> {
-    mon.wait_for("both enabled", Duration::from_secs(8), |sp, st| {
-        both_in(sp, st, TeleopState::Enabled, 0.0)
+/// Waits until both stations report ENABLED.
+fn wait_enabled(mon: &Monitor) -> Result<f64> {
+    mon.wait_for("both enabled", WAIT, |s| {
+        s.both_in(TeleopState::Enabled, 0.0)
     })
-    .with_context(|| m.logs())
 }
 
-fn zerr(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
+/// The slave's and the master's state timelines on the monitor's clock.
+fn timelines(
+    mon: &Monitor,
+    states: &[(f64, SlaveState)],
+    setpoints: &[(f64, Setpoint)],
+    ss: &serde_json::Value,
+    ms: &serde_json::Value,
+) -> Result<(Timeline, Timeline)> {
+    let slave: Vec<(TeleopState, f64)> = states
+        .iter()
+        .map(|(_, s)| (s.state, mon.sent_s(s.sent_ns)))
+        .collect();
+    let master: Vec<(TeleopState, f64)> = setpoints
+        .iter()
+        .map(|(_, p)| (p.master_state, mon.sent_s(p.sent_ns)))
+        .collect();
+    Ok((
+        Timeline::fit("slave", ss, &slave)?,
+        Timeline::fit("master", ms, &master)?,
+    ))
 }
 
-/// What the test's external master device does.
-#[derive(Debug, Clone, Copy)]
-enum Motion {
-    /// Publishes a fixed configuration (zero rates).
-    Still([f64; 4]),
-    /// Joint 0 moves as `base + amp sin(omega (t - t0))`.
-    Sine {
-        base: [f64; 4],
-        amp: f64,
-        omega: f64,
-        t0: f64,
-    },
-    /// Publishes nothing.
-    Silent,
-}
-
-impl Motion {
-    /// Joint positions and rates at monitor time `t`.
-    fn at(self, t: f64) -> Option<([f64; 4], [f64; 4])> {
-        match self {
-            Self::Still(q) => Some((q, [0.0; 4])),
-            Self::Sine {
-                base,
-                amp,
-                omega,
-                t0,
-            } => {
-                let mut q = base;
-                let mut qd = [0.0; 4];
-                q[0] += amp * (omega * (t - t0)).sin();
-                qd[0] = amp * omega * (omega * (t - t0)).cos();
-                Some((q, qd))
-            }
-            Self::Silent => None,
-        }
+fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
     }
-}
-
-type Log<T> = Arc<Mutex<Vec<(f64, T)>>>;
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// The test's own Zenoh session: everything received is kept with its receive time, s since
-/// the monitor started.
-struct Monitor {
-    rt: tokio::runtime::Runtime,
-    session: zenoh::Session,
-    start: Instant,
-    setpoints: Log<Setpoint>,
-    states: Log<SlaveState>,
-    torques: Log<DeviceTorque>,
-    device: Arc<Mutex<Motion>>,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-}
-
-impl Monitor {
-    fn connect(port: u16) -> Result<Self> {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()?;
-        let start = Instant::now();
-        let rig = Rig::default();
-        let setpoints: Log<Setpoint> = Arc::default();
-        let states: Log<SlaveState> = Arc::default();
-        let torques: Log<DeviceTorque> = Arc::default();
-        let (session, subs) = rt.block_on(async {
-            let mut config = zenoh::Config::default();
-            config
-                .insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            config
-                .insert_json5("scouting/multicast/enabled", "false")
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let session = zenoh::open(config).await.map_err(zerr)?;
-            let mut subs = Vec::new();
-            macro_rules! keep {
-                ($key:expr, $ty:ty, $log:expr) => {{
-                    let log = Arc::clone(&$log);
-                    subs.push(
-                        session
-                            .declare_subscriber($key)
-                            .callback(move |s| {
-                                if let Ok(m) = decode_as::<$ty>(&s.payload().to_bytes()) {
-                                    lock(&log).push((start.elapsed().as_secs_f64(), m));
-                                }
-                            })
-                            .await
-                            .map_err(zerr)?,
-                    );
-                }};
-            }
-            keep!(keys::setpoint(&rig), Setpoint, setpoints);
-            keep!(keys::slave_state(&rig), SlaveState, states);
-            keep!(keys::device_torque(&rig), DeviceTorque, torques);
-            anyhow::Ok((session, subs))
-        })?;
-        Ok(Self {
-            rt,
-            session,
-            start,
-            setpoints,
-            states,
-            torques,
-            device: Arc::new(Mutex::new(Motion::Silent)),
-            _subs: subs,
-        })
-    }
-
-    fn now(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
-    }
-
-    /// Starts playing the external master device at 1 kHz, as [`Self::set_device`] says.
-    fn play_device(&self) -> Result<()> {
-        let key = keys::device_joint_state(&Rig::default());
-        let publisher = self
-            .rt
-            .block_on(async { self.session.declare_publisher(key).await })
-            .map_err(zerr)?;
-        let motion = Arc::clone(&self.device);
-        let start = self.start;
-        self.rt.spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_millis(1));
-            let mut seq = 0;
-            loop {
-                tick.tick().await;
-                let t = start.elapsed().as_secs_f64();
-                let Some((q, qd)) = (*lock(&motion)).at(t) else {
-                    continue;
-                };
-                seq += 1;
-                let (Ok(q_rad), Ok(qd_radps)) =
-                    (JointVec::from_slice(&q), JointVec::from_slice(&qd))
-                else {
-                    continue;
-                };
-                let msg = Message::DeviceJointState(DeviceJointState {
-                    seq,
-                    sent_ns: 0,
-                    q_rad,
-                    qd_radps,
-                });
-                if let Ok(bytes) = encode_to_vec(&msg) {
-                    let _ = publisher.put(bytes).await;
-                }
-            }
-        });
-        Ok(())
-    }
-
-    fn set_device(&self, m: Motion) {
-        *lock(&self.device) = m;
-    }
-
-    /// Polls every 5 ms until `cond(setpoints, states)` holds; returns the monitor time then.
-    fn wait_for(
-        &self,
-        what: &str,
-        timeout: Duration,
-        cond: impl Fn(&[(f64, Setpoint)], &[(f64, SlaveState)]) -> bool,
-    ) -> Result<f64> {
-        let until = Instant::now() + timeout;
-        loop {
-            if cond(&lock(&self.setpoints), &lock(&self.states)) {
-                return Ok(self.now());
-            }
-            if Instant::now() > until {
-                bail!("timed out after {timeout:?} waiting for {what}");
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
-
-    fn setpoints(&self) -> Vec<(f64, Setpoint)> {
-        lock(&self.setpoints).clone()
-    }
-
-    fn states(&self) -> Vec<(f64, SlaveState)> {
-        lock(&self.states).clone()
-    }
-
-    fn torques(&self) -> Vec<(f64, DeviceTorque)> {
-        lock(&self.torques).clone()
-    }
-}
-
-/// Both stations report `state` in a message received after monitor time `after`.
-fn both_in(
-    sp: &[(f64, Setpoint)],
-    st: &[(f64, SlaveState)],
-    state: TeleopState,
-    after: f64,
-) -> bool {
-    sp.iter()
-        .rev()
-        .take_while(|(t, _)| *t > after)
-        .any(|(_, s)| s.master_state == state)
-        && st
-            .iter()
-            .rev()
-            .take_while(|(t, _)| *t > after)
-            .any(|(_, s)| s.state == state)
+    x.as_f64().unwrap_or(f64::NAN)
 }
 
 fn v2(a: [f64; 2]) -> Vector2<f64> {
@@ -316,209 +124,241 @@ fn mm(m: f64) -> f64 {
     m * 1e3
 }
 
+/// A pair that spends more than half of a window of a few seconds out of the state the
+/// scenario put it in has a problem the test must report (the stations' rule is to coast
+/// through a host's stalls, not to HOLD on them), not absorb; up to half is left to the
+/// host's noise, and the statistics of the window are then taken over the rest.
+const MIN_SHARE_IN_STATE: f64 = 0.5;
+
 /// (a) Clutch: while pressed the slave stays still although the master keeps moving along the
 /// W path; the release re-takes the offset without a jump; then the slave tracks again.
 #[test]
 fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> Result<()> {
     let _g = serial();
     let dir = tempfile::tempdir()?;
-    let port = free_port()?;
-    let rec = dir.path().join("master.mcap");
-    let rec_s = rec.display().to_string();
-    let (mut s, mut m, mon) = start(
-        dir.path(),
-        port,
-        (SLAVE_NEAR_START_TOML, 12.0),
-        (11.0, &["--record", &rec_s]),
-    )?;
-    wait_enabled(&mon, &m)?;
-    std::thread::sleep(Duration::from_millis(1500));
-    // Press only in a steady ENABLED: a loaded machine can HOLD the pair for a moment, and a
-    // clutch pressed while re-ALIGNING keeps the master ALIGNING (and its operator still) for
-    // the whole window.
-    mon.wait_for(
-        "master steadily enabled",
-        Duration::from_secs(8),
-        |sp, _| {
-            let Some(&(t_last, _)) = sp.last() else {
-                return false;
-            };
-            sp.first().is_some_and(|(t0, _)| *t0 < t_last - 0.3)
-                && sp
-                    .iter()
-                    .rev()
-                    .take_while(|(t, _)| *t > t_last - 0.3)
-                    .all(|(_, p)| p.master_state == TeleopState::Enabled)
-        },
-    )
-    .with_context(|| m.logs())?;
-    ctl(port, &["clutch", "press"])?;
-    std::thread::sleep(Duration::from_millis(1500));
-    ctl(port, &["clutch", "release"])?;
-    std::thread::sleep(Duration::from_millis(2500));
-    let setpoints = mon.setpoints();
-    let states = mon.states();
-    assert!(m.wait(Duration::from_secs(30))?, "{}", m.logs());
-    assert!(s.wait(Duration::from_secs(30))?, "{}", s.logs());
+    diagnosed(dir.path(), |dir| {
+        let ports = Ports::free()?;
+        let rec = dir.join("master.mcap");
+        let rec_s = rec.display().to_string();
+        let (mut s, mut m, mon) = start(dir, ports, SLAVE_NEAR_START_TOML, &["--record", &rec_s])?;
+        let t_enabled = wait_enabled(&mon)?;
+        // The slave follows the operator for 1500 master ticks (1.5 s on a quiet host)
+        // before the clutch.
+        mon.wait_master_ticks(
+            "while ENABLED before the clutch",
+            1500,
+            t_enabled,
+            TICKS_WAIT,
+            |p| p.master_state == TeleopState::Enabled,
+        )?;
+        // Press only in a steady ENABLED of both: a loaded machine can HOLD the pair for a
+        // moment, a clutch pressed while the master re-ALIGNs keeps it ALIGNING (and its
+        // operator still) for the whole window, and a re-ALIGNing slave moves whatever the
+        // clutch says.
+        mon.wait_steady(TeleopState::Enabled, 0.3, WAIT)?;
+        ctl(ports, &["clutch", "press"])?;
+        // The test: the operator moves the master for 1.5 s with the clutch pressed.
+        std::thread::sleep(Duration::from_millis(1500));
+        ctl(ports, &["clutch", "release"])?;
+        let t_released = mon.now();
+        // Then the slave tracks again: 2500 master ticks ENABLED and unclutched (2.5 s on a
+        // quiet host), ending in a steady ENABLED.
+        mon.wait_master_ticks(
+            "ENABLED and unclutched after the release",
+            2500,
+            t_released,
+            TICKS_WAIT,
+            |p| p.master_state == TeleopState::Enabled && !p.clutch,
+        )?;
+        mon.wait_steady(TeleopState::Enabled, 0.3, WAIT)?;
+        let setpoints = mon.setpoints();
+        let states = mon.states();
+        stop_all(&mut [&mut m, &mut s])?;
+        let ss = read_json(&dir.join("slave.json"))?;
+        let ms = read_json(&dir.join("master.json"))?;
+        let diag = diagnose(dir);
+        println!("{}", station_line(dir));
 
-    // The clutch window as the setpoints received say it.
-    let clutched: Vec<&(f64, Setpoint)> = setpoints.iter().filter(|(_, p)| p.clutch).collect();
-    let (Some(first), Some(last)) = (clutched.first(), clutched.last()) else {
-        bail!("no clutched setpoint received");
-    };
-    let (t_press, t_release) = (first.0, last.0);
-    assert!(
-        clutched.len() > 1000,
-        "{} clutched setpoints",
-        clutched.len()
-    );
-    assert!(
-        clutched
+        // The clutch window as the setpoints received say it.
+        let clutched: Vec<&(f64, Setpoint)> = setpoints.iter().filter(|(_, p)| p.clutch).collect();
+        let (Some(first), Some(last)) = (clutched.first(), clutched.last()) else {
+            bail!("no clutched setpoint received");
+        };
+        let (t_press, t_release) = (first.0, last.0);
+        // The master sent a clutched setpoint on every tick its loop ran in the window, and
+        // they arrived; the window itself (on the master's stamps) lasted about the 1.5 s the
+        // test held the clutch (teleop-ctl's start-up and matching move each end by a few
+        // 100 ms at most).
+        let items: Vec<(u64, f64)> = clutched
             .iter()
-            .all(|(t, _)| *t <= t_release && *t >= t_press),
-        "clutch not one window"
-    );
-    // The clutched setpoint is frozen.
-    let frozen = v2(first.1.position_m);
-    let sp_spread = clutched
-        .iter()
-        .map(|(_, p)| (v2(p.position_m) - frozen).norm())
-        .fold(0.0, f64::max);
-    // Slave motion while clutched (from its first state inside the window).
-    let inside: Vec<&(f64, SlaveState)> = states
-        .iter()
-        .filter(|(t, _)| *t >= t_press && *t <= t_release)
-        .collect();
-    let Some(x0) = inside.first().map(|(_, s)| v2(s.ee_position_m)) else {
-        bail!("no slave state while clutched");
-    };
-    let slave_motion = inside
-        .iter()
-        .map(|(_, s)| (v2(s.ee_position_m) - x0).norm())
-        .fold(0.0, f64::max);
-    // A loaded machine can make the slave HOLD briefly (link_stale); it holds still then too.
-    let not_enabled = inside
-        .iter()
-        .filter(|(_, s)| s.state != TeleopState::Enabled)
-        .count();
-    // The master kept moving: its end-effector path while the clutch was pressed.
-    let recording = station_runtime::read_recording(&rec)?;
-    // The simulated operator walks on only while the master is ENABLED; a loaded machine can
-    // put it in HOLD (link_stale) for part of the window, so the motion is measured over the
-    // clutched ENABLED samples and compared with what the operator covers in that time.
-    let clutched_internal: Vec<serde_json::Value> = recording
-        .on_topic("/master/internal")
-        .filter_map(|msg| msg.json().ok())
-        .filter(|j| j["clutch"].as_bool() == Some(true))
-        .collect();
-    let master_ee: Vec<[f64; 2]> = clutched_internal
-        .iter()
-        .filter(|j| j["state"].as_str() == Some("enabled"))
-        .filter_map(|j| Some([j["ee_m"][0].as_f64()?, j["ee_m"][1].as_f64()?]))
-        .collect();
-    let master_enabled_s = master_ee.len() as f64 * 1e-3;
-    let master_not_enabled = clutched_internal.len() - master_ee.len();
-    let master_path: f64 = master_ee
-        .windows(2)
-        .map(|w| (v2(w[1]) - v2(w[0])).norm())
-        .sum();
-    // Release: no jump of the setpoint or of the slave.
-    let window = |t: f64| t >= t_release - 0.1 && t <= t_release + 0.3;
-    let after: Vec<&(f64, Setpoint)> = setpoints.iter().filter(|(t, _)| *t > t_release).collect();
-    let Some(first_free) = after.first() else {
-        bail!("no setpoint after the release");
-    };
-    let release_jump = (v2(first_free.1.position_m) - v2(last.1.position_m)).norm();
-    let sp_step = max_step(
-        setpoints
+            .map(|(_, p)| (p.seq, mon.sent_s(p.sent_ns)))
+            .collect();
+        let delivery = Delivery::check("clutched setpoints", &items, &ms["loop"], 1);
+        println!("{delivery}");
+        assert!(delivery.ok(), "{delivery}\n{diag}");
+        assert!(
+            delivery.span_s > 1.0,
+            "clutch window {} s by the master's stamps\n{diag}",
+            delivery.span_s
+        );
+        assert!(
+            clutched
+                .iter()
+                .all(|(t, _)| *t <= t_release && *t >= t_press),
+            "clutch not one window\n{diag}"
+        );
+        // The clutched setpoint is frozen.
+        let frozen = v2(first.1.position_m);
+        let sp_spread = clutched
             .iter()
-            .filter(|(t, _)| window(*t))
-            .map(|(_, p)| p.position_m),
-    );
-    let slave_step = max_step(
-        states
+            .map(|(_, p)| (v2(p.position_m) - frozen).norm())
+            .fold(0.0, f64::max);
+        // Slave motion while clutched (from its first state inside the window).
+        let inside: Vec<&(f64, SlaveState)> = states
             .iter()
-            .filter(|(t, _)| window(*t))
-            .map(|(_, s)| s.ee_position_m),
-    );
-    // Tracking resumes: the slave moves again with the master.
-    let ee_at = |t: f64| {
-        states
+            .filter(|(t, _)| *t >= t_press && *t <= t_release)
+            .collect();
+        let Some(x0) = inside.first().map(|(_, s)| v2(s.ee_position_m)) else {
+            bail!("no slave state while clutched");
+        };
+        let slave_motion = inside
             .iter()
-            .find(|(u, _)| *u >= t)
-            .map(|(_, s)| v2(s.ee_position_m))
-    };
-    let end = states.last().map_or(0.0, |(t, _)| *t);
-    let resumed = match (ee_at(t_release + 0.3), ee_at(end - 0.3)) {
-        (Some(a), Some(b)) => (b - a).norm(),
-        _ => 0.0,
-    };
-    let ss = read_json(&dir.path().join("slave.json"))?;
-    let tracking_mean = ss["tracking_error_m"]["mean"].as_f64().unwrap_or(f64::NAN);
-    println!(
-        "({not_enabled} of {} slave states and {master_not_enabled} of {} master samples while \
-         clutched not ENABLED)",
-        inside.len(),
-        clutched_internal.len()
-    );
-    println!(
-        "clutch {:.2} s: master moved {:.1} mm, slave moved {:.3} mm, clutched setpoint spread \
-         {:.6} mm; release: setpoint jump {:.4} mm, max setpoint step {:.4} mm, max slave step \
-         {:.4} mm; after release the slave moved {:.1} mm; tracking error mean {:.3} mm",
-        t_release - t_press,
-        mm(master_path),
-        mm(slave_motion),
-        mm(sp_spread),
-        mm(release_jump),
-        mm(sp_step),
-        mm(slave_step),
-        mm(resumed),
-        mm(tracking_mean)
-    );
-    let master_states: Vec<&str> = clutched_internal
-        .iter()
-        .filter_map(|j| j["state"].as_str())
-        .collect();
-    assert!(
-        master_enabled_s > 0.5,
-        "the master was ENABLED only {master_enabled_s} s of the clutch window \
-         ({master_not_enabled} samples not ENABLED; first {:?}, last {:?})",
-        master_states.first(),
-        master_states.last()
-    );
-    // The operator walks at 2 cm/s; the master end-effector lags it a little.
-    assert!(
-        master_path > 0.5 * 0.02 * master_enabled_s,
-        "master moved {master_path} m in {master_enabled_s} s ENABLED while clutched"
-    );
-    assert!(sp_spread < 1e-9, "clutched setpoint moved {sp_spread} m");
-    assert!(
-        slave_motion < 5e-4,
-        "slave moved {slave_motion} m while clutched"
-    );
-    assert!(
-        release_jump < 1e-4,
-        "setpoint jumped {release_jump} m at release"
-    );
-    assert!(
-        sp_step < 5e-4,
-        "setpoint step {sp_step} m around the release"
-    );
-    assert!(
-        slave_step < 5e-4,
-        "slave step {slave_step} m around the release"
-    );
-    assert!(
-        resumed > 0.01,
-        "slave moved only {resumed} m after the release"
-    );
-    assert!(
-        tracking_mean < 1e-3,
-        "tracking error mean {tracking_mean} m"
-    );
-    let last = states.last().map(|(_, s)| s.state);
-    assert_eq!(last, Some(TeleopState::Enabled), "{:?}", steps(&ss));
-    Ok(())
+            .map(|(_, s)| (v2(s.ee_position_m) - x0).norm())
+            .fold(0.0, f64::max);
+        // A loaded machine can make the slave HOLD briefly (link_stale); it holds still then too.
+        let not_enabled = inside
+            .iter()
+            .filter(|(_, s)| s.state != TeleopState::Enabled)
+            .count();
+        // The master kept moving: its end-effector path while the clutch was pressed.
+        let recording = station_runtime::read_recording(&rec)?;
+        // The simulated operator walks on only while the master is ENABLED; a loaded machine can
+        // put it in HOLD (link_stale) for part of the window, so the motion is measured over the
+        // clutched ENABLED samples and compared with what the operator covers in that time.
+        let clutched_internal: Vec<serde_json::Value> = recording
+            .on_topic("/master/internal")
+            .filter_map(|msg| msg.json().ok())
+            .filter(|j| j["clutch"].as_bool() == Some(true))
+            .collect();
+        let master_ee: Vec<[f64; 2]> = clutched_internal
+            .iter()
+            .filter(|j| j["state"].as_str() == Some("enabled"))
+            .filter_map(|j| Some([j["ee_m"][0].as_f64()?, j["ee_m"][1].as_f64()?]))
+            .collect();
+        let master_enabled_s = master_ee.len() as f64 * 1e-3;
+        let master_not_enabled = clutched_internal.len() - master_ee.len();
+        let master_path: f64 = master_ee
+            .windows(2)
+            .map(|w| (v2(w[1]) - v2(w[0])).norm())
+            .sum();
+        // Release: no jump of the setpoint or of the slave.
+        let window = |t: f64| t >= t_release - 0.1 && t <= t_release + 0.3;
+        let after: Vec<&(f64, Setpoint)> =
+            setpoints.iter().filter(|(t, _)| *t > t_release).collect();
+        let Some(first_free) = after.first() else {
+            bail!("no setpoint after the release");
+        };
+        let release_jump = (v2(first_free.1.position_m) - v2(last.1.position_m)).norm();
+        let sp_step = max_step(
+            setpoints
+                .iter()
+                .filter(|(t, _)| window(*t))
+                .map(|(_, p)| p.position_m),
+        );
+        let slave_step = max_step(
+            states
+                .iter()
+                .filter(|(t, _)| window(*t))
+                .map(|(_, s)| s.ee_position_m),
+        );
+        // Tracking resumes: the slave moves again with the master.
+        let ee_at = |t: f64| {
+            states
+                .iter()
+                .find(|(u, _)| *u >= t)
+                .map(|(_, s)| v2(s.ee_position_m))
+        };
+        let end = states.last().map_or(0.0, |(t, _)| *t);
+        let resumed = match (ee_at(t_release + 0.3), ee_at(end - 0.3)) {
+            (Some(a), Some(b)) => (b - a).norm(),
+            _ => 0.0,
+        };
+        let tracking_mean = ss["tracking_error_m"]["mean"].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "({not_enabled} of {} slave states and {master_not_enabled} of {} master samples \
+             while clutched not ENABLED)",
+            inside.len(),
+            clutched_internal.len()
+        );
+        println!(
+            "clutch {:.2} s: master moved {:.1} mm, slave moved {:.3} mm, clutched setpoint \
+             spread {:.6} mm; release: setpoint jump {:.4} mm, max setpoint step {:.4} mm, max \
+             slave step {:.4} mm; after release the slave moved {:.1} mm; tracking error mean \
+             {:.3} mm",
+            t_release - t_press,
+            mm(master_path),
+            mm(slave_motion),
+            mm(sp_spread),
+            mm(release_jump),
+            mm(sp_step),
+            mm(slave_step),
+            mm(resumed),
+            mm(tracking_mean)
+        );
+        let master_states: Vec<&str> = clutched_internal
+            .iter()
+            .filter_map(|j| j["state"].as_str())
+            .collect();
+        assert!(
+            master_enabled_s > 0.5,
+            "the master was ENABLED only {master_enabled_s} s of the clutch window \
+             ({master_not_enabled} samples not ENABLED; first {:?}, last {:?})\n{diag}",
+            master_states.first(),
+            master_states.last()
+        );
+        // The operator walks at 2 cm/s; the master end-effector lags it a little.
+        assert!(
+            master_path > 0.5 * 0.02 * master_enabled_s,
+            "master moved {master_path} m in {master_enabled_s} s ENABLED while clutched\n{diag}"
+        );
+        assert!(
+            sp_spread < 1e-9,
+            "clutched setpoint moved {sp_spread} m\n{diag}"
+        );
+        // Physics: the slave stops from 2 cm/s when the clutch freezes its setpoint (measured
+        // 0.12 mm).
+        assert!(
+            slave_motion < 5e-4,
+            "slave moved {slave_motion} m while clutched\n{diag}"
+        );
+        assert!(
+            release_jump < 1e-4,
+            "setpoint jumped {release_jump} m at release\n{diag}"
+        );
+        // Physics: 2 cm/s is 0.02 mm per tick. Both stations step their simulations by one
+        // period per tick, so a host's stall delays the path (the loop skips the deadlines it
+        // missed) but never stretches a step: 0.5 mm is a jump on any host.
+        assert!(
+            sp_step < 5e-4,
+            "setpoint step {sp_step} m around the release\n{diag}"
+        );
+        assert!(
+            slave_step < 5e-4,
+            "slave step {slave_step} m around the release\n{diag}"
+        );
+        // 2500 ENABLED ticks at 2 cm/s are 5 cm of operator path.
+        assert!(
+            resumed > 0.01,
+            "slave moved only {resumed} m after the release\n{diag}"
+        );
+        assert!(
+            tracking_mean < 1e-3,
+            "tracking error mean {tracking_mean} m\n{diag}"
+        );
+        let last = states.last().map(|(_, s)| s.state);
+        assert_eq!(last, Some(TeleopState::Enabled), "{diag}");
+        Ok(())
+    })
 }
 
 /// (b) The null-space law changes at run time, tmi -> yoshikawa -> tmi, visible in the
@@ -528,101 +368,122 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
 fn mode_changes_apply_without_a_jump_then_disengage_and_engage() -> Result<()> {
     let _g = serial();
     let dir = tempfile::tempdir()?;
-    let port = free_port()?;
-    let rec = dir.path().join("master.mcap");
-    let rec_s = rec.display().to_string();
-    let (mut s, mut m, mon) = start(
-        dir.path(),
-        port,
-        (SLAVE_NEAR_START_TOML, 13.0),
-        (12.0, &["--record", &rec_s]),
-    )?;
-    let t_enabled = wait_enabled(&mon, &m)?;
-    std::thread::sleep(Duration::from_millis(1000));
-    ctl(port, &["mode", "yoshikawa"])?;
-    std::thread::sleep(Duration::from_millis(1500));
-    ctl(port, &["mode", "tmi"])?;
-    std::thread::sleep(Duration::from_millis(1000));
-    let t_disengage = mon.now();
-    ctl(port, &["disengage"])?;
-    let t_disabled = mon.wait_for("both disabled", Duration::from_secs(3), |sp, st| {
-        both_in(sp, st, TeleopState::Disabled, t_disengage)
-    })?;
-    std::thread::sleep(Duration::from_millis(500));
-    let t_engage = mon.now();
-    ctl(port, &["engage"])?;
-    let t_aligning = mon.wait_for("master aligning", Duration::from_secs(3), |sp, _| {
-        sp.iter()
-            .rev()
-            .take_while(|(t, _)| *t > t_engage)
-            .any(|(_, p)| p.master_state == TeleopState::Aligning)
-    })?;
-    let t_reengaged = mon.wait_for("both enabled again", Duration::from_secs(5), |sp, st| {
-        both_in(sp, st, TeleopState::Enabled, t_aligning)
-    })?;
-    let states = mon.states();
-    assert!(m.wait(Duration::from_secs(30))?, "{}", m.logs());
-    assert!(s.wait(Duration::from_secs(30))?, "{}", s.logs());
+    diagnosed(dir.path(), |dir| {
+        let ports = Ports::free()?;
+        let rec = dir.join("master.mcap");
+        let rec_s = rec.display().to_string();
+        let (mut s, mut m, mon) = start(dir, ports, SLAVE_NEAR_START_TOML, &["--record", &rec_s])?;
+        let t_enabled = wait_enabled(&mon)?;
+        // tmi for 1000 master ticks (1 s on a quiet host; one setpoint per tick).
+        mon.wait_master_ticks(
+            "after both were enabled",
+            1000,
+            t_enabled,
+            TICKS_WAIT,
+            |_| true,
+        )?;
+        ctl(ports, &["mode", "yoshikawa"])?;
+        let t_yoshikawa = mon.now();
+        // The test: yoshikawa for 1500 master ticks (1.5 s on a quiet host). teleop-ctl has
+        // delivered the command before it returns.
+        mon.wait_master_ticks(
+            "after the yoshikawa command",
+            1500,
+            t_yoshikawa,
+            TICKS_WAIT,
+            |_| true,
+        )?;
+        ctl(ports, &["mode", "tmi"])?;
+        let t_tmi = mon.now();
+        mon.wait_master_ticks("after the tmi command", 1000, t_tmi, TICKS_WAIT, |_| true)?;
+        let t_disengage = mon.now();
+        ctl(ports, &["disengage"])?;
+        let t_disabled = mon.wait_for("both disabled", WAIT, |s| {
+            s.both_in(TeleopState::Disabled, t_disengage)
+        })?;
+        // Both stay DISABLED for 500 master ticks (0.5 s on a quiet host) before the engage.
+        mon.wait_master_ticks("while DISABLED", 500, t_disabled, TICKS_WAIT, |p| {
+            p.master_state == TeleopState::Disabled
+        })?;
+        let t_engage = mon.now();
+        ctl(ports, &["engage"])?;
+        let t_aligning = mon.wait_for("master aligning", WAIT, |s| {
+            s.master_in(TeleopState::Aligning, t_engage)
+        })?;
+        let t_reengaged = mon.wait_for("both enabled again", WAIT, |s| {
+            s.both_in(TeleopState::Enabled, t_aligning)
+        })?;
+        let states = mon.states();
+        stop_all(&mut [&mut m, &mut s])?;
+        let ms = read_json(&dir.join("master.json"))?;
+        let ss = read_json(&dir.join("slave.json"))?;
+        let diag = diagnose(dir);
+        println!("{}", station_line(dir));
 
-    // The master's recording shows the law in use, tick by tick.
-    let recording = station_runtime::read_recording(&rec)?;
-    let internal: Vec<serde_json::Value> = recording
-        .on_topic("/master/internal")
-        .filter_map(|msg| msg.json().ok())
-        .collect();
-    let mut modes: Vec<(String, usize)> = Vec::new();
-    for j in &internal {
-        let mode = j["null_space_mode"].as_str().unwrap_or("?").to_owned();
-        match modes.last_mut() {
-            Some((m, n)) if *m == mode => *n += 1,
-            _ => modes.push((mode, 1)),
+        // The master's recording shows the law in use, tick by tick.
+        let recording = station_runtime::read_recording(&rec)?;
+        let internal: Vec<serde_json::Value> = recording
+            .on_topic("/master/internal")
+            .filter_map(|msg| msg.json().ok())
+            .collect();
+        let mut modes: Vec<(String, usize)> = Vec::new();
+        for j in &internal {
+            let mode = j["null_space_mode"].as_str().unwrap_or("?").to_owned();
+            match modes.last_mut() {
+                Some((m, n)) if *m == mode => *n += 1,
+                _ => modes.push((mode, 1)),
+            }
         }
-    }
-    let names: Vec<&str> = modes.iter().map(|(m, _)| m.as_str()).collect();
-    assert_eq!(names, ["tmi", "yoshikawa", "tmi"], "{modes:?}");
-    let yoshikawa_ticks = modes[1].1;
-    let mu: Vec<f64> = internal
-        .iter()
-        .filter(|j| j["null_space_mode"] == "yoshikawa")
-        .filter_map(|j| j["mu"].as_f64())
-        .collect();
-    let ms = read_json(&dir.path().join("master.json"))?;
-    assert_eq!(ms["null_space"]["mode_changes"], 2, "{}", ms["null_space"]);
-    assert_eq!(ms["null_space"]["final_mode"], "tmi");
-    // No jump of the slave while the law changed (from ENABLED to the disengage).
-    let following = states
-        .iter()
-        .filter(|(t, _)| *t > t_enabled && *t < t_disengage);
-    let slave_step = max_step(following.clone().map(|(_, s)| s.ee_position_m));
-    let not_enabled = following
-        .clone()
-        .filter(|(_, s)| s.state != TeleopState::Enabled)
-        .count();
-    println!(
-        "yoshikawa for {yoshikawa_ticks} ticks (mu {:.4} -> {:.4}); {not_enabled} slave states \
-         not ENABLED (load); slave max step while \
-         following through both changes {:.4} mm; disengage -> both disabled {:.0} ms; engage \
-         -> master aligning {:.0} ms -> both enabled {:.0} ms",
-        mu.first().copied().unwrap_or(f64::NAN),
-        mu.last().copied().unwrap_or(f64::NAN),
-        mm(slave_step),
-        (t_disabled - t_disengage) * 1e3,
-        (t_aligning - t_engage) * 1e3,
-        (t_reengaged - t_engage) * 1e3,
-    );
-    assert!(yoshikawa_ticks > 1000, "{modes:?}");
-    assert!(slave_step < 5e-4, "slave step {slave_step} m");
-    let ss = read_json(&dir.path().join("slave.json"))?;
-    let (mt, st) = (steps(&ms), steps(&ss));
-    let cycle = [
-        ("aligning", "enabled", "aligned"),
-        ("enabled", "disabled", "operator_disengage"),
-        ("disabled", "aligning", "operator_engage"),
-        ("aligning", "enabled", "aligned"),
-    ];
-    assert!(in_order(&mt, &cycle), "master {mt:?}");
-    assert!(in_order(&st, &cycle), "slave {st:?}");
-    Ok(())
+        let names: Vec<&str> = modes.iter().map(|(m, _)| m.as_str()).collect();
+        assert_eq!(names, ["tmi", "yoshikawa", "tmi"], "{modes:?}\n{diag}");
+        let yoshikawa_ticks = modes[1].1;
+        let mu: Vec<f64> = internal
+            .iter()
+            .filter(|j| j["null_space_mode"] == "yoshikawa")
+            .filter_map(|j| j["mu"].as_f64())
+            .collect();
+        assert_eq!(ms["null_space"]["mode_changes"], 2, "{diag}");
+        assert_eq!(ms["null_space"]["final_mode"], "tmi", "{diag}");
+        // No jump of the slave while the law changed (from ENABLED to the disengage).
+        let following = states
+            .iter()
+            .filter(|(t, _)| *t > t_enabled && *t < t_disengage);
+        let slave_step = max_step(following.clone().map(|(_, s)| s.ee_position_m));
+        let not_enabled = following
+            .clone()
+            .filter(|(_, s)| s.state != TeleopState::Enabled)
+            .count();
+        println!(
+            "yoshikawa for {yoshikawa_ticks} ticks (mu {:.4} -> {:.4}); {not_enabled} slave \
+             states not ENABLED (load); slave max step while following through both changes \
+             {:.4} mm; disengage -> both disabled {:.0} ms; engage -> master aligning {:.0} ms \
+             -> both enabled {:.0} ms",
+            mu.first().copied().unwrap_or(f64::NAN),
+            mu.last().copied().unwrap_or(f64::NAN),
+            mm(slave_step),
+            (t_disabled - t_disengage) * 1e3,
+            (t_aligning - t_engage) * 1e3,
+            (t_reengaged - t_engage) * 1e3,
+        );
+        // The test waited for 1500 master ticks between the two commands, so the recording
+        // (one sample per tick, drops counted in the summary's `recording`) has that many in
+        // yoshikawa, less the commands' delivery; 1000 leaves room for that.
+        assert!(yoshikawa_ticks > 1000, "{modes:?}\n{diag}");
+        // Physics: the slave follows a 2 cm/s path, 0.02 mm per tick (measured max 0.03 mm);
+        // both stations step their simulations by one period per tick, so a host's stall
+        // delays the path but does not stretch a step: 0.5 mm is a jump on any host.
+        assert!(slave_step < 5e-4, "slave step {slave_step} m\n{diag}");
+        let (mt, st) = (steps(&ms), steps(&ss));
+        let cycle = [
+            ("aligning", "enabled", "aligned"),
+            ("enabled", "disabled", "operator_disengage"),
+            ("disabled", "aligning", "operator_engage"),
+            ("aligning", "enabled", "aligned"),
+        ];
+        assert!(in_order(&mt, &cycle), "master {mt:?}\n{diag}");
+        assert!(in_order(&st, &cycle), "slave {st:?}\n{diag}");
+        Ok(())
+    })
 }
 
 /// (c) `--device external`: the test plays the master device (a configuration whose joint 0
@@ -634,130 +495,246 @@ fn mode_changes_apply_without_a_jump_then_disengage_and_engage() -> Result<()> {
 fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
     let _g = serial();
     let dir = tempfile::tempdir()?;
-    let port = free_port()?;
-    // The slave starts where the device's initial pose maps to: the paper's start point.
-    let (mut s, mut m, mon) = start(
-        dir.path(),
-        port,
-        ("", 10.0),
-        (9.0, &["--device", "external"]),
-    )?;
-    let q0 = control::paper::MASTER_Q0;
-    // The master publishes torques from its start, before any device state: wait for some.
-    let until = Instant::now() + Duration::from_secs(5);
-    while mon.torques().len() < 50 && Instant::now() < until {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let t_device = mon.now();
-    let before_device = mon.torques();
-    mon.set_device(Motion::Still(q0));
-    mon.play_device()?;
-    wait_enabled(&mon, &m)?;
-    let t0 = mon.now();
-    let sine = Motion::Sine {
-        base: q0,
-        amp: 0.08,
-        omega: std::f64::consts::TAU / 4.0,
-        t0,
-    };
-    mon.set_device(sine);
-    std::thread::sleep(Duration::from_millis(4000));
-    let t_silent = mon.now();
-    mon.set_device(Motion::Silent);
-    std::thread::sleep(Duration::from_millis(600));
-    let t_end = mon.now();
-    let states = mon.states();
-    let torques = mon.torques();
-    assert!(m.wait(Duration::from_secs(30))?, "{}", m.logs());
-    assert!(s.wait(Duration::from_secs(30))?, "{}", s.logs());
+    diagnosed(dir.path(), |dir| {
+        let ports = Ports::free()?;
+        // The slave starts where the device's initial pose maps to: the paper's start point.
+        let (mut s, mut m, mon) = start(dir, ports, "", &["--device", "external"])?;
+        let q0 = control::paper::MASTER_Q0;
+        // The master publishes torques from its start, before any device state: wait for some.
+        mon.wait_for("50 torques before the device starts", WAIT, |s| {
+            s.torques.len() >= 50
+        })?;
+        let t_device = mon.now();
+        let before_device = mon.torques();
+        mon.set_device(Motion::Still(q0));
+        mon.play_device()?;
+        wait_enabled(&mon)?;
+        let t0 = mon.now();
+        let sine = Motion::Sine {
+            base: q0,
+            amp: 0.08,
+            omega: std::f64::consts::TAU / 4.0,
+            t0,
+        };
+        mon.set_device(sine);
+        // The test: the device moves for 4 s.
+        std::thread::sleep(Duration::from_millis(4000));
+        let t_silent = mon.now();
+        mon.set_device(Motion::Silent);
+        // A silent device makes the master HOLD; then 500 torques in that HOLD (0.5 s on a
+        // quiet host).
+        let t_hold = mon.wait_for("master HOLD after the device fell silent", WAIT, |s| {
+            s.master_in(TeleopState::Hold, t_silent)
+        })?;
+        mon.wait_for("500 torques in the master's HOLD", WAIT, |s| {
+            s.torques_after(t_hold) >= 500
+        })?;
+        let t_end = mon.now();
+        // The master's HOLD budget around the silence (a silent device shows no stall).
+        let master_budget = mon.budget_ms(StationRole::Master, t_silent - 1.0, t_hold);
+        let states = mon.states();
+        let torques = mon.torques();
+        let setpoints = mon.setpoints();
+        stop_all(&mut [&mut m, &mut s])?;
+        let ms = read_json(&dir.join("master.json"))?;
+        let ss = read_json(&dir.join("slave.json"))?;
+        let diag = format!("{}{}", diagnose(dir), mon.health_text());
+        println!("{}", station_line(dir));
+        let (slave_tl, master_tl) = timelines(&mon, &states, &setpoints, &ss, &ms)?;
 
-    // The slave follows FK(q_device(t)) (the device pose when its state arrived here).
-    let robot = control::paper::master();
-    let mut errors = Vec::new();
-    let mut first_ee: Option<Vector2<f64>> = None;
-    let mut span = 0.0_f64;
-    let mut not_enabled = 0;
-    for (t, st) in states
-        .iter()
-        .filter(|(t, _)| *t > t0 + 0.2 && *t < t_silent)
-    {
-        let Some((q, _)) = sine.at(*t) else { continue };
-        // A loaded machine can make either station HOLD briefly; the slave re-aligns then.
-        if st.state != TeleopState::Enabled {
-            not_enabled += 1;
-            continue;
+        // The slave follows FK(q_device(t)) (the device pose when its state arrived here).
+        let (a, b) = (t0 + 0.2, t_silent);
+        let robot = control::paper::master();
+        let mut errors = Vec::new();
+        let mut first_ee: Option<Vector2<f64>> = None;
+        let mut span = 0.0_f64;
+        let mut not_enabled = 0;
+        let in_window: Vec<&(f64, SlaveState)> =
+            states.iter().filter(|(t, _)| *t > a && *t < b).collect();
+        for (t, st) in &in_window {
+            let Some((q, _)) = sine.at(*t) else { continue };
+            // A loaded machine can make either station HOLD briefly; the slave re-aligns then.
+            if st.state != TeleopState::Enabled {
+                not_enabled += 1;
+                continue;
+            }
+            let mapped = robot.forward(&SVector::from(q));
+            errors.push((v2(st.ee_position_m) - mapped).norm());
+            let ee = v2(st.ee_position_m);
+            span = span.max((ee - *first_ee.get_or_insert(ee)).norm());
         }
-        let mapped = robot.forward(&SVector::from(q));
-        errors.push((v2(st.ee_position_m) - mapped).norm());
-        let ee = v2(st.ee_position_m);
-        span = span.max((ee - *first_ee.get_or_insert(ee)).norm());
-    }
-    assert!(errors.len() > 3000, "{} slave states", errors.len());
-    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
-    let max = errors.iter().copied().fold(0.0, f64::max);
-    // Torques: enabled only while moving; a silent device puts the master in HOLD.
-    let enabled_share = |a: f64, b: f64| {
-        let w: Vec<_> = torques.iter().filter(|(t, _)| *t > a && *t < b).collect();
-        let on = w.iter().filter(|(_, d)| d.enabled).count();
-        (on, w.len())
-    };
-    let (on_following, n_following) = enabled_share(t0 + 0.1, t_silent);
-    let (on_silent, n_silent) = enabled_share(t_silent + 0.1, t_end);
-    let finite = torques
-        .iter()
-        .all(|(_, d)| d.tau_nm.len() == 4 && d.tau_nm.as_slice().iter().all(|v| v.is_finite()));
-    println!(
-        "external device: slave vs FK(device) error mean {:.3} mm max {:.3} mm over {} states \
-         (span {:.1} mm, {not_enabled} not ENABLED); torques before the device {} (enabled \
-         {}), while following {on_following}/{n_following} enabled, device silent {on_silent}/{n_silent} enabled",
-        mm(mean),
-        mm(max),
-        errors.len(),
-        mm(span),
-        before_device.len(),
-        before_device.iter().filter(|(_, d)| d.enabled).count(),
-    );
-    assert!(
-        !before_device.is_empty(),
-        "no torque before the device started"
-    );
-    assert!(
-        before_device
+        // How many ENABLED states the window must hold: one per tick the slave's loop ran
+        // while its transitions say it was ENABLED (`state_decimation` = 1), at least
+        // `Delivery::MIN_DELIVERED` of them received.
+        let slave_enabled_s = slave_tl.time_in(|s| s == "enabled", a, b);
+        let enabled_expected = ticks_at_least(&ss["loop"], slave_enabled_s);
+        let slave_items: Vec<(u64, f64)> = in_window
             .iter()
-            .all(|(t, d)| !d.enabled && *t < t_device),
-        "a torque was enabled before the device published"
-    );
-    assert!(span > 0.02, "the slave moved only {span} m");
-    assert!(mean < 1e-3, "mean error {mean} m");
-    assert!(max < 3e-3, "max error {max} m");
-    assert!(finite, "a torque was not 4 finite values");
-    assert!(n_following > 3000, "{n_following} torques while following");
-    // Only a HOLD (a late device sample or slave state on a loaded machine) disables them.
-    assert!(
-        on_following * 100 >= n_following * 95,
-        "{on_following}/{n_following} torques enabled while following"
-    );
-    assert!(
-        n_silent > 300,
-        "{n_silent} torques while the device was silent"
-    );
-    assert_eq!(on_silent, 0, "torque enabled while the device was silent");
-    let ms = read_json(&dir.path().join("master.json"))?;
-    assert_eq!(ms["device"], "external");
-    let mt = steps(&ms);
-    assert!(
-        in_order(
-            &mt,
-            &[
-                ("disabled", "aligning", "operator_engage"),
-                ("aligning", "enabled", "aligned"),
-                ("enabled", "hold", "link_stale"),
-            ]
-        ),
-        "{mt:?}"
-    );
-    assert_eq!(ms["final_state"], "hold", "{mt:?}");
-    Ok(())
+            .map(|(_, s)| (s.seq, mon.sent_s(s.sent_ns)))
+            .collect();
+        let slave_delivery =
+            Delivery::check("slave states while following", &slave_items, &ss["loop"], 1);
+        let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+        let max = errors.iter().copied().fold(0.0, f64::max);
+        // Torques while following: classified by the master's state when each was sent (its
+        // transitions on the monitor's clock), leaving out those within 5 ms of a transition.
+        let following: Vec<_> = torques
+            .iter()
+            .filter(|(t, _)| *t > t0 + 0.1 && *t < t_silent)
+            .collect();
+        let torque_items: Vec<(u64, f64)> = following
+            .iter()
+            .map(|(_, d)| (d.seq, mon.sent_s(d.sent_ns)))
+            .collect();
+        let torque_delivery =
+            Delivery::check("torques while following", &torque_items, &ms["loop"], 1);
+        let moving = |s: &str| s == "aligning" || s == "enabled";
+        let (mut on_moving, mut n_moving, mut on_still, mut n_still) = (0, 0, 0, 0);
+        for (_, d) in &following {
+            let t = mon.sent_s(d.sent_ns);
+            if master_tl.near_transition(t, 0.005) {
+                continue;
+            }
+            if moving(master_tl.state_at(t)) {
+                n_moving += 1;
+                on_moving += usize::from(d.enabled);
+            } else {
+                n_still += 1;
+                on_still += usize::from(d.enabled);
+            }
+        }
+        let master_moving_s = master_tl.time_in(moving, t0 + 0.1, t_silent);
+        // The silent device: the master's HOLD, and every torque sent after it.
+        let hold = master_tl
+            .steps_in(t_silent - 0.01, t_end)
+            .find(|(_, st)| st.from == "enabled" && st.to == "hold")
+            .map(|(_, st)| (master_tl.at(st.t_s), st.reason.clone()));
+        let silent: Vec<_> = torques
+            .iter()
+            .filter(|(_, d)| {
+                hold.as_ref()
+                    .is_some_and(|h| mon.sent_s(d.sent_ns) > h.0 + 0.001)
+            })
+            .collect();
+        let on_silent = silent.iter().filter(|(_, d)| d.enabled).count();
+        let silent_items: Vec<(u64, f64)> = silent
+            .iter()
+            .map(|(_, d)| (d.seq, mon.sent_s(d.sent_ns)))
+            .collect();
+        let silent_delivery = Delivery::check(
+            "torques in the silent-device HOLD",
+            &silent_items,
+            &ms["loop"],
+            1,
+        );
+        let finite = torques
+            .iter()
+            .all(|(_, d)| d.tau_nm.len() == 4 && d.tau_nm.as_slice().iter().all(|v| v.is_finite()));
+        // The master declares the silent device at its HOLD budget (the one in force, as it
+        // reports it, or the configured 20 ms), plus a period, plus its own stall then (at most
+        // its worst lateness; at least the 4 ms of noise), plus the test's own device player
+        // (a tokio interval, late by this process's stalls): the original bound was 100 ms.
+        let hold_allowed_s = 0.1_f64.max(
+            (master_budget.map_or(20.0, |b| b.0)
+                + 1.0
+                + (num(&ms, &["loop", "lateness_us", "max"]) * 1e-3).max(4.0)
+                + 20.0)
+                * 1e-3,
+        );
+        println!(
+            "external device: slave vs FK(device) error mean {:.3} mm max {:.3} mm over {} \
+             ENABLED states of {enabled_expected:.0} expected from {slave_enabled_s:.2} s \
+             ENABLED (span {:.1} mm, {not_enabled} not ENABLED); torques before the device {} \
+             (enabled {}), while following {on_moving}/{n_moving} enabled with the master \
+             ALIGNING/ENABLED ({master_moving_s:.2} s), {on_still}/{n_still} while not; master \
+             HOLD {:?} after the device fell silent at {t_silent:.3} s, then {on_silent}/{} \
+             torques enabled",
+            mm(mean),
+            mm(max),
+            errors.len(),
+            mm(span),
+            before_device.len(),
+            before_device.iter().filter(|(_, d)| d.enabled).count(),
+            hold,
+            silent.len(),
+        );
+        println!("{slave_delivery}\n{torque_delivery}\n{silent_delivery}");
+        assert!(
+            !before_device.is_empty(),
+            "no torque before the device started\n{diag}"
+        );
+        assert!(
+            before_device
+                .iter()
+                .all(|(t, d)| !d.enabled && *t < t_device),
+            "a torque was enabled before the device published\n{diag}"
+        );
+        assert!(slave_delivery.ok(), "{slave_delivery}\n{diag}");
+        assert!(
+            slave_enabled_s >= MIN_SHARE_IN_STATE * (b - a),
+            "the slave was ENABLED {slave_enabled_s:.2} s of the {:.2} s window\n{diag}",
+            b - a
+        );
+        assert!(
+            errors.len() as f64 >= Delivery::MIN_DELIVERED * enabled_expected,
+            "{} ENABLED slave states while following, expected >= {:.0} % of {enabled_expected:.0} \
+             (the ticks its loop ran in its {slave_enabled_s:.2} s ENABLED)\n{diag}",
+            errors.len(),
+            Delivery::MIN_DELIVERED * 100.0
+        );
+        // Physics: the device joint 0 moves +-0.08 rad, +-13 mm at the end-effector.
+        assert!(span > 0.02, "the slave moved only {span} m\n{diag}");
+        // Physics: the slave's PD follows a pose moving at most 2 cm/s (measured mean
+        // 0.02 mm, max 0.4 mm).
+        assert!(mean < 1e-3, "mean error {mean} m\n{diag}");
+        assert!(max < 3e-3, "max error {max} m\n{diag}");
+        assert!(finite, "a torque was not 4 finite values\n{diag}");
+        assert!(torque_delivery.ok(), "{torque_delivery}\n{diag}");
+        assert!(
+            master_moving_s >= MIN_SHARE_IN_STATE * (t_silent - t0 - 0.1),
+            "the master was ALIGNING/ENABLED {master_moving_s:.2} s of the window\n{diag}"
+        );
+        // Torques are enabled exactly while the master is ALIGNING/ENABLED (5 % left for the
+        // ticks whose state the timeline places on the wrong side of a transition).
+        assert!(
+            on_moving * 100 >= n_moving * 95 && n_moving > 0,
+            "{on_moving}/{n_moving} torques enabled while the master was ALIGNING/ENABLED\n{diag}"
+        );
+        assert_eq!(
+            on_still, 0,
+            "torque enabled while the master was not ALIGNING/ENABLED\n{diag}"
+        );
+        let Some((hold_at, hold_reason)) = hold else {
+            bail!("the master never left ENABLED for HOLD after the device fell silent");
+        };
+        assert_eq!(hold_reason, "link_stale", "{diag}");
+        assert!(
+            hold_at - t_silent <= hold_allowed_s,
+            "master HOLD {:.1} ms after the device fell silent (allowed {:.1} ms)\n{diag}",
+            (hold_at - t_silent) * 1e3,
+            hold_allowed_s * 1e3
+        );
+        assert!(silent_delivery.ok(), "{silent_delivery}\n{diag}");
+        assert_eq!(
+            on_silent, 0,
+            "torque enabled while the device was silent\n{diag}"
+        );
+        assert_eq!(ms["device"], "external", "{diag}");
+        let mt = steps(&ms);
+        assert!(
+            in_order(
+                &mt,
+                &[
+                    ("disabled", "aligning", "operator_engage"),
+                    ("aligning", "enabled", "aligned"),
+                    ("enabled", "hold", "link_stale"),
+                ]
+            ),
+            "{mt:?}\n{diag}"
+        );
+        assert_eq!(ms["final_state"], "hold", "{diag}");
+        Ok(())
+    })
 }
 
 /// (d) Peer fault: a device glitch (the external master jumps 0.25 rad in joint 0, ~8 cm at
@@ -768,128 +745,153 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
 fn slave_fault_faults_the_master_and_one_reset_recovers_both() -> Result<()> {
     let _g = serial();
     let dir = tempfile::tempdir()?;
-    let port = free_port()?;
-    let (mut s, mut m, mon) = start(
-        dir.path(),
-        port,
-        ("", 10.0),
-        (9.0, &["--device", "external"]),
-    )?;
-    let q0 = control::paper::MASTER_Q0;
-    mon.set_device(Motion::Still(q0));
-    mon.play_device()?;
-    wait_enabled(&mon, &m)?;
-    std::thread::sleep(Duration::from_millis(300));
-    let mut jumped = q0;
-    jumped[0] += 0.25;
-    // The glitch moves the mapped pose 6-12 cm: beyond the slave's 5 cm tracking-fault limit.
-    let robot = control::paper::master();
-    let glitch = (robot.forward(&SVector::from(jumped)) - robot.forward(&SVector::from(q0))).norm();
-    assert!((0.06..0.12).contains(&glitch), "glitch {glitch} m");
-    let t_jump = mon.now();
-    mon.set_device(Motion::Still(jumped));
-    let t_slave_fault = mon
-        .wait_for("slave fault", Duration::from_secs(2), |_, st| {
-            st.iter()
-                .rev()
-                .take_while(|(t, _)| *t > t_jump)
-                .any(|(_, s)| s.state == TeleopState::Fault)
-        })
-        .with_context(|| {
-            let last = mon.states().last().map(|(_, s)| *s);
-            let sp = mon.setpoints().last().map(|(_, p)| *p);
-            format!("last slave state {last:?}\nlast setpoint {sp:?}")
+    diagnosed(dir.path(), |dir| {
+        let ports = Ports::free()?;
+        let (mut s, mut m, mon) = start(dir, ports, "", &["--device", "external"])?;
+        let q0 = control::paper::MASTER_Q0;
+        mon.set_device(Motion::Still(q0));
+        mon.play_device()?;
+        wait_enabled(&mon)?;
+        // The glitch must find both following: a slave re-ALIGNing after a HOLD of the host's
+        // own would align to the glitched pose instead of faulting.
+        mon.wait_steady(TeleopState::Enabled, 0.3, WAIT)?;
+        let mut jumped = q0;
+        jumped[0] += 0.25;
+        // The glitch moves the mapped pose 6-12 cm: beyond the slave's 5 cm tracking-fault limit.
+        let robot = control::paper::master();
+        let glitch =
+            (robot.forward(&SVector::from(jumped)) - robot.forward(&SVector::from(q0))).norm();
+        assert!((0.06..0.12).contains(&glitch), "glitch {glitch} m");
+        let t_jump = mon.now();
+        mon.set_device(Motion::Still(jumped));
+        // Whatever the slave does next: it must be FAULT.
+        mon.wait_for("the slave to leave ENABLED after the glitch", WAIT, |s| {
+            s.states_after(t_jump, |st| st.state != TeleopState::Enabled) > 0
         })?;
-    mon.wait_for("master fault", Duration::from_secs(2), |sp, _| {
-        sp.iter()
-            .rev()
-            .take_while(|(t, _)| *t > t_jump)
-            .any(|(_, p)| p.master_state == TeleopState::Fault)
-    })?;
-    std::thread::sleep(Duration::from_millis(500));
-    let t_reset = mon.now();
-    ctl(port, &["reset"])?;
-    let t_back = mon.wait_for(
-        "both enabled after the reset",
-        Duration::from_secs(6),
-        |sp, st| both_in(sp, st, TeleopState::Enabled, t_reset),
-    )?;
-    let setpoints = mon.setpoints();
-    let states = mon.states();
-    assert!(m.wait(Duration::from_secs(30))?, "{}", m.logs());
-    assert!(s.wait(Duration::from_secs(30))?, "{}", s.logs());
-
-    let first = |pred: &dyn Fn(TeleopState) -> bool, from: f64| -> f64 {
-        setpoints
+        let after_jump = mon.states();
+        let Some((t_slave_fault, next)) = after_jump
             .iter()
-            .find(|(t, p)| *t > from && pred(p.master_state))
-            .map_or(f64::NAN, |(t, _)| *t)
-    };
-    let slave_first_fault = states
-        .iter()
-        .find(|(t, s)| *t > t_jump && s.state == TeleopState::Fault)
-        .map_or(f64::NAN, |(t, _)| *t);
-    let master_first_fault = first(&|s| s == TeleopState::Fault, t_jump);
-    let latency_ms = (master_first_fault - slave_first_fault) * 1e3;
-    let master_disabled = first(&|s| s == TeleopState::Disabled, t_reset);
-    let master_aligning = first(&|s| s == TeleopState::Aligning, t_reset);
-    println!(
-        "peer fault: glitch {:.1} mm; jump -> slave FAULT {:.1} ms, slave FAULT -> master FAULT {latency_ms:.1} ms \
-         (as received here); reset -> master DISABLED {:.0} ms -> ALIGNING {:.0} ms -> both \
-         ENABLED {:.0} ms",
-        mm(glitch),
-        (slave_first_fault - t_jump) * 1e3,
-        (master_disabled - t_reset) * 1e3,
-        (master_aligning - t_reset) * 1e3,
-        (t_back - t_reset) * 1e3,
-    );
-    assert!(t_slave_fault - t_jump < 1.0);
-    assert!(
-        (-2.0..=50.0).contains(&latency_ms),
-        "master FAULT {latency_ms} ms after the slave's"
-    );
-    let ms = read_json(&dir.path().join("master.json"))?;
-    let ss = read_json(&dir.path().join("slave.json"))?;
-    let (mt, st) = (steps(&ms), steps(&ss));
-    assert!(
-        in_order(
-            &mt,
-            &[
-                ("aligning", "enabled", "aligned"),
-                ("enabled", "fault", "peer_fault"),
-                ("fault", "disabled", "fault_reset"),
-                ("disabled", "aligning", "operator_engage"),
-                ("aligning", "enabled", "aligned"),
-            ]
-        ),
-        "master {mt:?}"
-    );
-    let slave_fault = st
-        .iter()
-        .find(|t| t.1 == "fault")
-        .map(|t| t.2.clone())
-        .unwrap_or_default();
-    println!(
-        "slave fault reason: {slave_fault}; master refused resets: {}",
-        ms["refused_resets"]
-    );
-    assert!(
-        slave_fault == "tracking_error" || slave_fault == "limit_violation",
-        "slave {st:?}"
-    );
-    assert!(
-        in_order(
-            &st,
-            &[
-                ("enabled", "fault", "*"),
-                ("fault", "disabled", "fault_reset"),
-                ("disabled", "aligning", "operator_engage"),
-                ("aligning", "enabled", "aligned"),
-            ]
-        ),
-        "slave {st:?}"
-    );
-    // One reset was enough: the master did not drop it while the slave still said FAULT.
-    assert_eq!(ms["refused_resets"], 0);
-    Ok(())
+            .find(|(t, st)| *t > t_jump && st.state != TeleopState::Enabled)
+            .map(|(t, st)| (*t, st.state))
+        else {
+            bail!("no slave state after the glitch");
+        };
+        if next != TeleopState::Fault {
+            bail!(
+                "the slave went to {next} after the glitch, not FAULT: the glitch did not find \
+                 it following"
+            );
+        }
+        mon.wait_for("master fault", WAIT, |s| {
+            s.master_in(TeleopState::Fault, t_jump)
+        })?;
+        // Both stay latched in FAULT for 500 master ticks (0.5 s on a quiet host) before the
+        // reset.
+        mon.wait_master_ticks("in FAULT", 500, t_jump, TICKS_WAIT, |p| {
+            p.master_state == TeleopState::Fault
+        })?;
+        let t_reset = mon.now();
+        ctl(ports, &["reset"])?;
+        let t_back = mon.wait_for("both enabled after the reset", WAIT, |s| {
+            s.both_in(TeleopState::Enabled, t_reset)
+        })?;
+        let setpoints = mon.setpoints();
+        let states = mon.states();
+        stop_all(&mut [&mut m, &mut s])?;
+        let ms = read_json(&dir.join("master.json"))?;
+        let ss = read_json(&dir.join("slave.json"))?;
+        let diag = diagnose(dir);
+        println!("{}", station_line(dir));
+
+        let first = |pred: &dyn Fn(TeleopState) -> bool, from: f64| -> Option<&(f64, Setpoint)> {
+            setpoints
+                .iter()
+                .find(|(t, p)| *t > from && pred(p.master_state))
+        };
+        let slave_first_fault = states
+            .iter()
+            .find(|(t, s)| *t > t_jump && s.state == TeleopState::Fault);
+        let master_first_fault = first(&|s| s == TeleopState::Fault, t_jump);
+        let (Some((rx_s, st_s)), Some((rx_m, sp_m))) = (slave_first_fault, master_first_fault)
+        else {
+            bail!("no FAULT of the slave or of the master received after the glitch");
+        };
+        // slave FAULT -> master FAULT as the monitor received them, and by the stations' own
+        // send stamps (free of the monitor's scheduling).
+        let rx_latency_ms = (rx_m - rx_s) * 1e3;
+        let latency_ms = (mon.sent_s(sp_m.sent_ns) - mon.sent_s(st_s.sent_ns)) * 1e3;
+        let t_at = |pred: &dyn Fn(TeleopState) -> bool, from: f64| {
+            first(pred, from).map_or(f64::NAN, |(t, _)| *t)
+        };
+        let master_disabled = t_at(&|s| s == TeleopState::Disabled, t_reset);
+        let master_aligning = t_at(&|s| s == TeleopState::Aligning, t_reset);
+        println!(
+            "peer fault: glitch {:.1} mm; jump -> slave FAULT {:.1} ms, slave FAULT -> master \
+             FAULT {latency_ms:.1} ms by the stations' stamps ({rx_latency_ms:.1} ms as received \
+             here); reset -> master DISABLED {:.0} ms -> ALIGNING {:.0} ms -> both ENABLED \
+             {:.0} ms",
+            mm(glitch),
+            (t_slave_fault - t_jump) * 1e3,
+            (master_disabled - t_reset) * 1e3,
+            (master_aligning - t_reset) * 1e3,
+            (t_back - t_reset) * 1e3,
+        );
+        // The slave faults on the first tick that applies the glitched setpoint (measured
+        // 2 ms); 1 s is far beyond any stall of a noisy host.
+        assert!(
+            t_slave_fault - t_jump < 1.0,
+            "slave FAULT {} s after the glitch\n{diag}",
+            t_slave_fault - t_jump
+        );
+        // The master acts on the tick after the slave's FAULT state arrives: a period, the
+        // link (p99 < 1 ms) and its own stall then. 50 ms is several times a noisy host's
+        // worst stall; a master whose loop reports a worse one gets that much more.
+        let allowed_ms = 50.0_f64.max(num(&ms, &["loop", "lateness_us", "max"]) * 1e-3 + 10.0);
+        assert!(
+            (-2.0..=allowed_ms).contains(&latency_ms),
+            "master FAULT {latency_ms} ms after the slave's (allowed {allowed_ms} ms)\n{diag}"
+        );
+        let (mt, st) = (steps(&ms), steps(&ss));
+        assert!(
+            in_order(
+                &mt,
+                &[
+                    ("aligning", "enabled", "aligned"),
+                    ("enabled", "fault", "peer_fault"),
+                    ("fault", "disabled", "fault_reset"),
+                    ("disabled", "aligning", "operator_engage"),
+                    ("aligning", "enabled", "aligned"),
+                ]
+            ),
+            "master {mt:?}\n{diag}"
+        );
+        let slave_fault = st
+            .iter()
+            .find(|t| t.1 == "fault")
+            .map(|t| t.2.clone())
+            .unwrap_or_default();
+        println!(
+            "slave fault reason: {slave_fault}; master refused resets: {}",
+            ms["refused_resets"]
+        );
+        assert!(
+            slave_fault == "tracking_error" || slave_fault == "limit_violation",
+            "slave {st:?}\n{diag}"
+        );
+        assert!(
+            in_order(
+                &st,
+                &[
+                    ("enabled", "fault", "*"),
+                    ("fault", "disabled", "fault_reset"),
+                    ("disabled", "aligning", "operator_engage"),
+                    ("aligning", "enabled", "aligned"),
+                ]
+            ),
+            "slave {st:?}\n{diag}"
+        );
+        // One reset was enough: the master did not drop it while the slave still said FAULT.
+        assert_eq!(ms["refused_resets"], 0, "{diag}");
+        Ok(())
+    })
 }
