@@ -30,7 +30,8 @@ cut_ms="${CUT_MS:-200}"
 transport="${TRANSPORT:-tcp}"     # tcp or udp (zenoh unicast UDP link)
 cut_side="${CUT_SIDE:-master}"    # whose veth end is set down: master or slave
 max_hold_ms="${MAX_HOLD_MS:-}"    # optional bound on the HOLD the cut causes (report only if unset)
-detect_max_ms="${DETECT_MAX_MS:-20}"   # the slave's watchdog_budget_ms
+detect_max_ms="${DETECT_MAX_MS:-20}"   # the slave's watchdog_budget_ms (the budget in force
+                                       # when the slave found the host too noisy: its link rule)
 jump_max_m="${JUMP_MAX_M:-0.001}"
 
 [[ $(id -u) == 0 ]] || { echo "netns-pair.sh: must run as root (ip netns)" >&2; exit 2; }
@@ -124,8 +125,10 @@ verdict="$(jq -r --argjson c "$cut_start_s" --argjson mh "${max_hold_ms:-null}" 
       | ($after[0] // {}) as $a1 | ($after[1] // {}) as $a2
       | [ "hold entered at t=\($h.t_s) s (cut at \($c | . * 1000 | round / 1000) s)",
           "hold lasted \((($a1.t_s // 0) - $h.t_s) * 1000 | round) ms, then \($a1.from // "?") -> \($a1.to // "?") (\($a1.reason // "?")) at \($a1.t_s // "?"), \($a2.from // "?") -> \($a2.to // "?") (\($a2.reason // "?")) at \($a2.t_s // "?")",
-          "hold.detect_ms_max \(.hold.detect_ms_max) (<= \($d)), drift_m_max \(.hold.drift_m_max), resume_jump_m_max \(.hold.resume_jump_m_max) (<= \($j))",
-          (if .hold.detect_ms_max <= $d then empty else "FAIL: HOLD detected after \(.hold.detect_ms_max) ms > \($d) ms" end),
+          "hold.detect_ms_max \(.hold.detect_ms_max) (<= \($d), or within the budget in force on a host the slave found too noisy), detect_over_budget_ms_max \(.hold.detect_over_budget_ms_max), budget in force up to \(.link_rule.budget_ms_max_used) ms (host too noisy: \(.link_rule.too_noisy)), drift_m_max \(.hold.drift_m_max), resume_jump_m_max \(.hold.resume_jump_m_max) (<= \($j))",
+          (if .hold.detect_ms_max <= $d
+              or (.link_rule.too_noisy and (.hold.detect_over_budget_ms_max // 1e9) <= 2)
+           then empty else "FAIL: HOLD detected after \(.hold.detect_ms_max) ms > \($d) ms" end),
           (if $a1.to == "aligning" and $a1.reason == "link_restored" then empty
            else "FAIL: HOLD did not end in ALIGNING (link_restored)" end),
           (if $a2.to == "enabled" and $a2.reason == "aligned" then empty

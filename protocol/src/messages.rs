@@ -344,11 +344,13 @@ pub struct LinkHealth {
     /// The longest the adaptive HOLD budget may grow to, us; at least
     /// `budget_configured_us` (equal when the budget is not adaptive).
     pub budget_max_us: u32,
-    /// Largest lateness of this station's own control loop in the noise
-    /// window (the last 60 s), us.
+    /// The stall of this station's own control loop that the budget covers:
+    /// the second longest in the noise window (the last 60 s; the longest is
+    /// forgiven as an outlier), us.
     pub own_stall_max_us: u32,
-    /// Largest gap between two consecutive peer messages as the peer stamped
-    /// them (their `sent_ns`), in the noise window (the last 60 s), us.
+    /// The peer stall the budget covers: the second longest gap between two
+    /// consecutive peer messages as the peer stamped them (their `sent_ns`),
+    /// in the noise window (the last 60 s), us.
     pub peer_stall_max_us: u32,
     /// The host is too noisy for the configured budget: the budget in force
     /// is longer than the configured one, or the noise measured would need

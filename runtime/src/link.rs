@@ -22,11 +22,14 @@
 //!    within the budget plus this station's own stall at that moment.
 //! 4. **The budget follows the hosts' measured noise, within bounds.** The budget is the
 //!    configured one (20 ms by default) unless the stalls measured in the last minute need
-//!    more: `budget = clamp(2 * stall_max + 2 periods, configured, budget_max)`, where
-//!    `stall_max` is the larger of this station's own loop stall and the peer's (the interval
+//!    more: `budget = clamp(2 * stall + 2 periods, configured, budget_max)`, where `stall` is
+//!    the larger of this station's own loop stall and the peer's (the interval
 //!    between two consecutive peer messages as the peer stamped them, `sent_ns`). Twice the
 //!    stall, because a gap can be a stall of the sender and one of the receiver back to back
-//!    (measured: 48 ms gaps on a host whose single stalls stayed under 25 ms). It rises at
+//!    (measured: 48 ms gaps on a host whose single stalls stayed under 25 ms). Of each kind of
+//!    stall the *second* longest of the last minute counts: the longest is forgiven, so that
+//!    one outlier (a process start-up, a one-off hiccup) neither stretches the budget for a
+//!    minute nor calls the host noisy; the price is at most about one HOLD a minute. It rises at
 //!    once on a stall and falls back one minute after the last one (hysteresis: a noisy host
 //!    stays "noisy" for a minute). A lost or cut link cannot raise it: a cut loses or delays
 //!    messages, it neither makes the peer stamp consecutive messages far apart nor makes this
@@ -134,10 +137,11 @@ impl LinkRule {
     }
 }
 
-/// Maxima over the last [`LinkRule::BUCKETS`] buckets of [`LinkRule::BUCKET_S`].
+/// The two largest values in each of the last [`LinkRule::BUCKETS`] buckets of
+/// [`LinkRule::BUCKET_S`]; [`NoiseWindow::covered`] is the second largest over the window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct NoiseWindow {
-    buckets: [f64; LinkRule::BUCKETS],
+    buckets: [[f64; 2]; LinkRule::BUCKETS],
     /// Index of the current bucket (`floor(t / BUCKET_S)`).
     current: Option<i64>,
 }
@@ -145,7 +149,7 @@ struct NoiseWindow {
 impl NoiseWindow {
     const fn new() -> Self {
         Self {
-            buckets: [0.0; LinkRule::BUCKETS],
+            buckets: [[0.0; 2]; LinkRule::BUCKETS],
             current: None,
         }
     }
@@ -158,7 +162,7 @@ impl NoiseWindow {
                 let n = (idx - cur).min(LinkRule::BUCKETS as i64);
                 for k in 1..=n {
                     let slot = (cur + k).rem_euclid(LinkRule::BUCKETS as i64) as usize;
-                    self.buckets[slot] = 0.0;
+                    self.buckets[slot] = [0.0; 2];
                 }
                 self.current = Some(idx);
             }
@@ -172,13 +176,31 @@ impl NoiseWindow {
         }
         self.advance(t_s);
         if let Some(cur) = self.current {
-            let slot = cur.rem_euclid(LinkRule::BUCKETS as i64) as usize;
-            self.buckets[slot] = self.buckets[slot].max(value_s);
+            let top = &mut self.buckets[cur.rem_euclid(LinkRule::BUCKETS as i64) as usize];
+            if value_s > top[0] {
+                *top = [value_s, top[0]];
+            } else if value_s > top[1] {
+                top[1] = value_s;
+            }
         }
     }
 
-    fn max(&self) -> f64 {
-        self.buckets.iter().copied().fold(0.0, f64::max)
+    /// The stall the budget must cover: the second largest in the window. The largest one is
+    /// forgiven, so one outlier a minute (a process start-up, a one-off hiccup) neither raises
+    /// the budget nor calls the host noisy; the rule then costs at most about one HOLD a minute
+    /// on a host whose stalls it has measured.
+    fn covered(&self) -> f64 {
+        let mut first = 0.0_f64;
+        let mut second = 0.0_f64;
+        for v in self.buckets.iter().flatten().copied() {
+            if v > first {
+                second = first;
+                first = v;
+            } else if v > second {
+                second = v;
+            }
+        }
+        second
     }
 }
 
@@ -348,16 +370,16 @@ impl LinkMonitor {
         &self.stats
     }
 
-    /// Largest own stall in the noise window, s.
+    /// The own stall the budget covers (the second longest in the noise window), s.
     #[must_use]
     pub fn own_stall_s(&self) -> f64 {
-        self.own.max()
+        self.own.covered()
     }
 
-    /// Largest peer stall in the noise window, s.
+    /// The peer stall the budget covers (the second longest in the noise window), s.
     #[must_use]
     pub fn peer_stall_s(&self) -> f64 {
-        self.peer.max()
+        self.peer.covered()
     }
 
     /// The budget in force now, s (rule 4).
@@ -373,7 +395,7 @@ impl LinkMonitor {
 
     fn needed_budget_s(&self) -> f64 {
         self.rule
-            .needed_budget_s(self.own.max().max(self.peer.max()))
+            .needed_budget_s(self.own.covered().max(self.peer.covered()))
     }
 
     /// Whether the measured noise needs more than the configured budget.
@@ -524,9 +546,9 @@ pub struct LinkHealthSnapshot {
     pub budget_s: f64,
     /// Ceiling of the adaptive budget, s.
     pub budget_max_s: f64,
-    /// Largest own loop stall in the noise window, s.
+    /// The own loop stall the budget covers (second longest in the noise window), s.
     pub own_stall_s: f64,
-    /// Largest peer stall in the noise window, s.
+    /// The peer stall the budget covers (second longest in the noise window), s.
     pub peer_stall_s: f64,
     /// The host is too noisy for the configured budget.
     pub too_noisy: bool,
@@ -585,8 +607,8 @@ impl LinkMonitor {
             } else {
                 self.rule.budget_s
             },
-            own_stall_s: self.own.max(),
-            peer_stall_s: self.peer.max(),
+            own_stall_s: self.own.covered(),
+            peer_stall_s: self.peer.covered(),
             too_noisy: self.too_noisy(),
             hold_entries,
             hold_entries_without_link_fault: hold_without_link_fault,
@@ -641,15 +663,15 @@ impl NoiseNotice {
             };
             let peer_part = if snapshot.peer_stall_s > 0.0 {
                 format!(
-                    " and the {peer}'s messages came up to {:.1} ms apart",
+                    " and the {peer}'s messages came {:.1} ms or more apart",
                     ms(snapshot.peer_stall_s)
                 )
             } else {
                 String::new()
             };
             format!(
-                "host too noisy for the {:.0} ms HOLD budget: this station's loop stalled up to \
-                 {:.1} ms{peer_part} in the last 60 s; {what}",
+                "host too noisy for the {:.0} ms HOLD budget: this station's loop stalled \
+                 {:.1} ms or longer{peer_part} at least twice in the last 60 s; {what}",
                 ms(snapshot.budget_configured_s),
                 ms(snapshot.own_stall_s),
             )
@@ -813,42 +835,71 @@ mod tests {
         );
     }
 
-    /// Rule 4: after the peer stalled 30 ms, a 30 ms gap is coasted, and a stall is
-    /// classified as the host's, not the link's.
+    /// Rule 4: after the peer stalled 30 ms twice (the first one is forgiven), a 30 ms gap
+    /// is coasted; each stall that caused a HOLD is classified as the host's, not the link's.
     #[test]
     fn the_budget_rises_with_peer_stalls_and_classifies_them() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 100);
-        // The peer stalls 30 ms: nothing is sent; the next message is the next in sequence.
-        let checks = silent(&mut link, t, 30);
-        assert!(checks.iter().any(|(_, c)| c.status == LinkStatus::Stale));
-        let t = t + 30.0 * MS;
-        link.feed(t, seq, (t * 1e9) as u64);
-        let c = link.check(t + 0.1 * MS);
-        assert!(
-            matches!(
-                c.event,
-                Some(LinkEvent::Recovered {
-                    cause: GapCause::HostStall,
-                    ..
-                })
-            ),
-            "{c:?}"
-        );
-        assert_eq!(link.stats().stale_events_host_stall, 1);
+        let (mut seq, mut t) = steady(&mut link, 1, 0.0, 100);
+        for round in 0..2 {
+            // The peer stalls 30 ms: nothing is sent; the next message is the next in sequence.
+            let checks = silent(&mut link, t, 30);
+            assert!(
+                checks.iter().any(|(_, c)| c.status == LinkStatus::Stale),
+                "{round}"
+            );
+            t += 30.0 * MS;
+            link.feed(t, seq, (t * 1e9) as u64);
+            let c = link.check(t + 0.1 * MS);
+            assert!(
+                matches!(
+                    c.event,
+                    Some(LinkEvent::Recovered {
+                        cause: GapCause::HostStall,
+                        ..
+                    })
+                ),
+                "{c:?}"
+            );
+            if round == 0 {
+                // One stall is an outlier: no change.
+                assert!((link.budget_s() - 0.020).abs() < 1e-12);
+                assert!(!link.too_noisy());
+            }
+            (seq, t) = steady(&mut link, seq + 1, t + MS, 100);
+        }
+        assert_eq!(link.stats().stale_events_host_stall, 2);
         // The budget now covers such stalls: 2 x 31 ms + 2 ms.
         let b = link.budget_s();
         assert!((b - (2.0 * 0.031 + 0.002)).abs() < 1e-6, "{b}");
         assert!(link.too_noisy());
         // The same stall again: coasted.
-        let (seq, t) = steady(&mut link, seq + 1, t + MS, 100);
         let checks = silent(&mut link, t, 30);
         assert!(checks.iter().all(|(_, c)| c.status == LinkStatus::Ok));
         link.feed(t + 30.0 * MS, seq, ((t + 30.0 * MS) * 1e9) as u64);
         link.check(t + 30.1 * MS);
-        assert_eq!(link.stats().stale_events, 1);
+        assert_eq!(link.stats().stale_events, 2);
         assert_eq!(link.stats().gaps_coasted, 1);
         assert!(link.stats().too_noisy);
+    }
+
+    /// A single start-up stall of 55 ms (measured in the namespace lab) neither raises the
+    /// budget nor calls the host noisy: a cut 15 s later is still detected within 20 ms.
+    #[test]
+    fn one_outlier_does_not_stretch_the_budget() {
+        let mut link = LinkMonitor::new(rule(true));
+        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let t = t + 0.055;
+        link.feed(t, seq, (t * 1e9) as u64);
+        link.check(t);
+        let (_, t) = steady(&mut link, seq + 1, t + MS, 15_000);
+        assert!(!link.too_noisy());
+        let first = silent(&mut link, t, 40)
+            .into_iter()
+            .find(|(_, c)| c.status == LinkStatus::Stale)
+            .unwrap();
+        assert!(first.0 - (t - MS) <= 0.0201, "{}", first.0 - t);
+        assert!(link.stats().peer_stall_ms_max > 55.0);
     }
 
     /// Hysteresis: the budget falls back one minute (6 buckets of 10 s) after the last stall.
@@ -858,6 +909,9 @@ mod tests {
         let (seq, t) = steady(&mut link, 1, 0.0, 10);
         let t = t + 40.0 * MS;
         link.check(t); // own stall of ~39 ms
+        let (seq, t) = steady(&mut link, seq, t, 10);
+        let t = t + 40.0 * MS;
+        link.check(t); // and another one
         assert!(link.budget_s() > 0.05);
         // 50 s later it is still raised; 70 s later it is back.
         let (seq, t) = steady(&mut link, seq, t, 50_000);
@@ -915,11 +969,14 @@ mod tests {
     fn the_budget_is_bounded_and_fixed_when_not_adaptive() {
         for adaptive in [true, false] {
             let mut link = LinkMonitor::new(rule(adaptive));
-            let (seq, t) = steady(&mut link, 1, 0.0, 10);
-            // The peer stalls 1 s.
-            let t = t + 1.0;
-            link.feed(t, seq, (t * 1e9) as u64);
-            link.check(t + 0.1 * MS);
+            let (mut seq, mut t) = steady(&mut link, 1, 0.0, 10);
+            // The peer stalls 1 s, twice.
+            for _ in 0..2 {
+                t += 1.0;
+                link.feed(t, seq, (t * 1e9) as u64);
+                link.check(t + 0.1 * MS);
+                (seq, t) = steady(&mut link, seq + 1, t + MS, 10);
+            }
             let want = if adaptive { 0.100 } else { 0.020 };
             assert!((link.budget_s() - want).abs() < 1e-12, "{adaptive}");
             assert!(link.too_noisy());
@@ -932,7 +989,11 @@ mod tests {
     fn stale_within_the_ceiling_whatever_the_noise() {
         let mut link = LinkMonitor::new(rule(true));
         let (seq, t) = steady(&mut link, 1, 0.0, 10);
-        let t = t + 5.0; // a 5 s peer stall: budget at its ceiling
+        let t = t + 5.0; // two 5 s peer stalls: budget at its ceiling
+        link.feed(t, seq, (t * 1e9) as u64);
+        link.check(t);
+        let (seq, t) = steady(&mut link, seq + 1, t + MS, 10);
+        let t = t + 5.0;
         link.feed(t, seq, (t * 1e9) as u64);
         link.check(t);
         let checks = silent(&mut link, t + MS, 120);
@@ -944,25 +1005,33 @@ mod tests {
     }
 
     #[test]
-    fn noise_window_forgets_after_its_length() {
+    fn noise_window_covers_the_second_longest_and_forgets_after_its_length() {
         let mut w = NoiseWindow::new();
-        w.record(0.0, 0.03);
+        w.record(0.0, 0.05);
+        assert_eq!(w.covered(), 0.0); // one outlier is forgiven
+        w.record(1.0, 0.03);
         w.record(15.0, 0.01);
-        assert_eq!(w.max(), 0.03);
+        assert_eq!(w.covered(), 0.03);
+        w.record(16.0, 0.04);
+        assert_eq!(w.covered(), 0.04);
         w.advance(59.9);
-        assert_eq!(w.max(), 0.03);
-        w.advance(60.0);
-        assert_eq!(w.max(), 0.01);
+        assert_eq!(w.covered(), 0.04);
+        w.advance(60.0); // the first bucket (0.05, 0.03) is gone
+        assert_eq!(w.covered(), 0.01);
         w.advance(1000.0);
-        assert_eq!(w.max(), 0.0);
+        assert_eq!(w.covered(), 0.0);
         w.record(f64::NAN, 1.0);
-        assert_eq!(w.max(), 0.0);
+        assert_eq!(w.covered(), 0.0);
     }
 
     #[test]
     fn snapshot_goes_on_the_wire_in_range() {
         let mut link = LinkMonitor::new(rule(true));
         let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let t = t + 0.030;
+        link.feed(t, seq, (t * 1e9) as u64);
+        link.check(t);
+        let (seq, t) = steady(&mut link, seq + 1, t + MS, 10);
         let t = t + 0.030;
         link.feed(t, seq, (t * 1e9) as u64);
         link.check(t);
@@ -996,9 +1065,9 @@ mod tests {
         let text = n.update(1.0, &noisy, "master").unwrap();
         assert_eq!(
             text,
-            "host too noisy for the 20 ms HOLD budget: this station's loop stalled up to 31.2 ms \
-             and the master's messages came up to 27.0 ms apart in the last 60 s; HOLD budget \
-             raised to 49 ms (adaptive, at most 100 ms)"
+            "host too noisy for the 20 ms HOLD budget: this station's loop stalled 31.2 ms or \
+             longer and the master's messages came 27.0 ms or more apart at least twice in the \
+             last 60 s; HOLD budget raised to 49 ms (adaptive, at most 100 ms)"
         );
         assert_eq!(n.update(2.0, &noisy, "master"), None);
         // Quiet again 10 s later: held back until a minute has passed.

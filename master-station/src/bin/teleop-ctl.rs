@@ -320,8 +320,9 @@ fn health_notice(health: &LinkHealth, previous: Option<&LinkHealth>) -> Option<S
                 )
             };
             Some(format!(
-                "{role}: host too noisy for the {} ms HOLD budget: own loop stalled up to {} ms, \
-                 {}'s sends up to {} ms apart in the last {NOISE_WINDOW_S} s; {budget}",
+                "{role}: host too noisy for the {} ms HOLD budget: own loop stalled {} ms or \
+                 longer, {}'s sends {} ms or more apart, at least twice in the last \
+                 {NOISE_WINDOW_S} s; {budget}",
                 budget_ms(health.budget_configured_us),
                 ms(health.own_stall_max_us),
                 peer(role),
@@ -588,8 +589,8 @@ mod tests {
     }
 
     const NOISY_LINE: &str = "slave: host too noisy for the 20 ms HOLD budget: own loop stalled \
-                              up to 31.2 ms, master's sends up to 27.0 ms apart in the last 60 s; \
-                              HOLD budget now 49 ms (at most 100 ms)";
+                              31.2 ms or longer, master's sends 27.0 ms or more apart, at least \
+                              twice in the last 60 s; HOLD budget now 49 ms (at most 100 ms)";
 
     #[test]
     fn durations_are_shown_in_ms() {
@@ -617,7 +618,7 @@ mod tests {
         };
         let line = health_notice(&master, None).expect("noisy");
         assert!(line.starts_with("master: host too noisy"), "{line}");
-        assert!(line.contains("slave's sends up to 27.0 ms apart"), "{line}");
+        assert!(line.contains("slave's sends 27.0 ms or more apart"), "{line}");
     }
 
     #[test]
