@@ -543,19 +543,38 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
         let (slave_tl, master_tl) = timelines(&mon, &states, &setpoints, &ss, &ms)?;
 
         // The slave follows FK(q_device(t)) (the device pose when its state arrived here).
+        // Each state is compared with the device pose when the slave sent it (its stamp, free
+        // of the monitor's own receive delays). The first 0.2 s after the slave (re-)enters
+        // ENABLED are its resume window (ALIGNING ends within 2 mm, the slave measures its
+        // resume jump over the same 0.2 s): settling after a HOLD the host caused, not
+        // following, so they are counted but left out of the error statistics. With no HOLD
+        // in the window (a quiet host) nothing is left out.
         let (a, b) = (t0 + 0.2, t_silent);
+        let enabled_at: Vec<f64> = slave_tl
+            .steps
+            .iter()
+            .filter(|st| st.to == "enabled")
+            .map(|st| slave_tl.at(st.t_s))
+            .collect();
         let robot = control::paper::master();
         let mut errors = Vec::new();
         let mut first_ee: Option<Vector2<f64>> = None;
         let mut span = 0.0_f64;
-        let mut not_enabled = 0;
+        let (mut not_enabled, mut settling) = (0, 0);
         let in_window: Vec<&(f64, SlaveState)> =
             states.iter().filter(|(t, _)| *t > a && *t < b).collect();
-        for (t, st) in &in_window {
-            let Some((q, _)) = sine.at(*t) else { continue };
+        for (_, st) in &in_window {
+            let sent = mon.sent_s(st.sent_ns);
+            let Some((q, _)) = sine.at(sent) else {
+                continue;
+            };
             // A loaded machine can make either station HOLD briefly; the slave re-aligns then.
             if st.state != TeleopState::Enabled {
                 not_enabled += 1;
+                continue;
+            }
+            if enabled_at.iter().any(|e| sent >= *e && sent < e + 0.2) {
+                settling += 1;
                 continue;
             }
             let mapped = robot.forward(&SVector::from(q));
@@ -643,8 +662,9 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
         );
         println!(
             "external device: slave vs FK(device) error mean {:.3} mm max {:.3} mm over {} \
-             ENABLED states of {enabled_expected:.0} expected from {slave_enabled_s:.2} s \
-             ENABLED (span {:.1} mm, {not_enabled} not ENABLED); torques before the device {} \
+             ENABLED states (+{settling} settling after a re-ENABLE) of {enabled_expected:.0} \
+             expected from {slave_enabled_s:.2} s ENABLED (span {:.1} mm, {not_enabled} not \
+             ENABLED); torques before the device {} \
              (enabled {}), while following {on_moving}/{n_moving} enabled with the master \
              ALIGNING/ENABLED ({master_moving_s:.2} s), {on_still}/{n_still} while not; master \
              HOLD {:?} after the device fell silent at {t_silent:.3} s, then {on_silent}/{} \
@@ -676,10 +696,10 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
             b - a
         );
         assert!(
-            errors.len() as f64 >= Delivery::MIN_DELIVERED * enabled_expected,
+            (errors.len() + settling) as f64 >= Delivery::MIN_DELIVERED * enabled_expected,
             "{} ENABLED slave states while following, expected >= {:.0} % of {enabled_expected:.0} \
              (the ticks its loop ran in its {slave_enabled_s:.2} s ENABLED)\n{diag}",
-            errors.len(),
+            errors.len() + settling,
             Delivery::MIN_DELIVERED * 100.0
         );
         // Physics: the device joint 0 moves +-0.08 rad, +-13 mm at the end-effector.
