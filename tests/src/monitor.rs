@@ -228,11 +228,13 @@ fn steady<T>(log: &[(f64, T)], now: f64, window_s: f64, pred: impl Fn(&T) -> boo
 /// links. Two things made a monitor that relied on zenoh's defaults go deaf on this VM, which
 /// turned tests into timeouts whatever the stations did: reaching the master only through
 /// gossip (a link the monitor and the master open to each other once the slave tells them
-/// about one another) sometimes gave no link at all for 20 s; and on zenoh's default
-/// transport a session beside the stations (which use the LowLatency one) stops receiving the
-/// slave's messages after a second or two in about two runs of three (reproduced with
-/// `teleop-ctl watch`; not with `--transport low-latency`). It therefore uses the stations'
-/// transport, LowLatency, by default ([`Monitor::connect_with`] takes another).
+/// about one another) sometimes gave no link at all for 20 s; and on a loaded host a session
+/// on zenoh's default transport beside the stations (which use the LowLatency one) stops
+/// receiving the slave's messages about when the master connects (reproduced with `teleop-ctl
+/// watch`, not with `--transport low-latency`; the ignored test
+/// `a_session_on_the_default_transport_keeps_receiving_slave_states` in `tests/stations.rs`).
+/// It therefore uses the stations' transport, LowLatency, by default
+/// ([`Monitor::connect_with`] takes another).
 pub struct Monitor {
     rt: tokio::runtime::Runtime,
     session: zenoh::Session,

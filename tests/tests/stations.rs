@@ -16,6 +16,7 @@ use integration_tests::{
     start_slave, station_line, stop_all, transitions, write_file,
 };
 use protocol::{Heartbeat, Message, Setpoint, StationRole, TeleopState, encode_to_vec, keys};
+use station_runtime::net::Transport;
 
 /// The slave's configured HOLD budget (`watchdog_budget_ms`, default), ms.
 const BUDGET_MS: f64 = 20.0;
@@ -693,6 +694,75 @@ fn bad_config_and_rig_are_clear_errors() -> Result<()> {
             );
             assert!(!stderr.contains("panicked"), "{binary} {a:?}: {stderr}");
         }
+        Ok(())
+    })
+}
+
+/// Found while making these tests robust: on a loaded host, a Zenoh session on zenoh's
+/// default transport beside the stations (which use the LowLatency one; zenoh falls back to the
+/// default transport for a peer that does not ask for it) stops receiving the slave's messages,
+/// states and heartbeats alike, about when the master connects, while the master and a
+/// LowLatency session keep receiving them. Under `noisy-host run --profile noisy` it happens in
+/// every run (the session gets nothing after ~0.4 s); `teleop-ctl watch` shows it too, and
+/// `teleop-ctl --transport low-latency watch` does not; on a quiet host this test passes. The
+/// harness's [`Monitor`] therefore uses the LowLatency transport; this test watches through the
+/// default one, as an operator's tool does. Ignored until the fallback path is fixed (`cargo
+/// test -- --ignored`, under `noisy-host run --profile noisy` to see it fail).
+#[test]
+#[ignore = "the default-transport fallback stops delivering the slave's states (see the doc comment)"]
+fn a_session_on_the_default_transport_keeps_receiving_slave_states() -> Result<()> {
+    let _g = serial();
+    let dir = tempfile::tempdir()?;
+    diagnosed(dir.path(), |dir| {
+        let ports = Ports::free()?;
+        let (mut s, mut m, mon) = pair(dir, ports, &[], ("master", &[]))?;
+        let watcher = Monitor::connect_with(&[ports.slave], Transport::Default, true)?;
+        let t_start = watcher.now();
+        wait_following(&mon)?;
+        // The test: 3 s of following, watched from both sessions.
+        std::thread::sleep(Duration::from_millis(3000));
+        let states = watcher.states();
+        let reference = mon.states();
+        stop_all(&mut [&mut m, &mut s])?;
+        let ss = read_json(&dir.join("slave.json"))?;
+        let diag = diagnose(dir);
+        println!("{}", station_line(dir));
+        let items: Vec<(u64, f64)> = reference
+            .iter()
+            .filter(|(t, _)| *t > t_start + 0.5)
+            .map(|(_, st)| (st.seq, mon.sent_s(st.sent_ns)))
+            .collect();
+        let (Some(first), Some(last)) = (items.first(), items.last()) else {
+            bail!("the LowLatency monitor received no slave state");
+        };
+        let got: Vec<(u64, f64)> = states
+            .iter()
+            .filter(|(_, st)| st.seq >= first.0 && st.seq <= last.0)
+            .map(|(_, st)| (st.seq, watcher.sent_s(st.sent_ns)))
+            .collect();
+        let lowlatency = integration_tests::Delivery::check(
+            "slave states to the LowLatency monitor",
+            &items,
+            &ss["loop"],
+            1,
+        );
+        let default = integration_tests::Delivery::check(
+            "slave states to the default-transport session",
+            &got,
+            &ss["loop"],
+            1,
+        );
+        println!("{lowlatency}\n{default}");
+        let last_default = states.last().map(|(t, st)| (*t, st.seq));
+        assert!(
+            got.len() as f64 >= integration_tests::Delivery::MIN_DELIVERED * items.len() as f64,
+            "the default-transport session received {} of the {} slave states (seq {}..{}) the \
+             LowLatency monitor did; its last one (receive time, seq): {last_default:?}\n{diag}",
+            got.len(),
+            items.len(),
+            first.0,
+            last.0
+        );
         Ok(())
     })
 }
