@@ -6,15 +6,19 @@
 #   SKIP_BUILD=1 docker/run-pair.sh          # reuse manip-teleop/station:latest
 #   SLAVE_DURATION=40 MASTER_DURATION=38 docker/run-pair.sh
 #   MAX_TRACKING_M=0.005                     # threshold on the slave's tracking_error_m.max
+#   MAX_HOLDS_PER_MIN=1                      # HOLDs (no link fault injected) per started minute
+#   target/release/noisy-host run --profile noisy -- docker/run-pair.sh   # on a noisy host
 #
-# Exit status: 0 if both stations exited 0, the slave reached ENABLED and its tracking error
-# (max, while ENABLED) is <= MAX_TRACKING_M; 1 otherwise. Outputs stay in docker/out/.
+# Exit status: 0 if both stations exited 0, the slave reached ENABLED, its tracking error
+# (max, while ENABLED) is <= MAX_TRACKING_M and the pair HOLDs at most MAX_HOLDS_PER_MIN
+# times per started minute; 1 otherwise. Outputs stay in docker/out/.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 export SLAVE_DURATION="${SLAVE_DURATION:-30}"
 export MASTER_DURATION="${MASTER_DURATION:-$((SLAVE_DURATION - 2))}"
 max_tracking="${MAX_TRACKING_M:-0.005}"
+max_holds_per_min="${MAX_HOLDS_PER_MIN:-1}"
 project="${COMPOSE_PROJECT:-manip-teleop-pair}"
 
 if docker compose version >/dev/null 2>&1; then
@@ -72,6 +76,21 @@ if [[ -s "$here/out/slave.json" ]]; then
         echo "FAIL: slave tracking_error_m.max $(jq .tracking_error_m.max "$here/out/slave.json") > $max_tracking m"
         fail=1
     fi
+fi
+if [[ -s "$here/out/slave.json" && -s "$here/out/master.json" ]]; then
+    # No link fault is injected: every HOLD during the run (the slave's before the master
+    # stops, all of the master's) is the host's doing. At most MAX_HOLDS_PER_MIN per started
+    # minute (the link rule forgives one outlier stall a minute, see docs/stations.md).
+    holds="$(jq -s --argjson d "$MASTER_DURATION" '
+        ([.[0].state_transitions[] | select(.to == "hold" and .t_s < $d)] | length)
+        + ([.[1].state_transitions[] | select(.to == "hold")] | length)' \
+        "$here/out/slave.json" "$here/out/master.json")"
+    allowed="$(awk -v d="$MASTER_DURATION" -v m="$max_holds_per_min" \
+        'BEGIN { a = m * d / 60; printf "%d", (a == int(a)) ? a : int(a) + 1 }')"
+    echo "== HOLDs during the run, both stations: $holds (allowed $allowed); link rule:" \
+        "$(jq -c '{slave: .link_rule | {budget_ms_max_used, too_noisy, own_stall_ms_max, peer_stall_ms_max, gaps_coasted}}' "$here/out/slave.json")" \
+        "$(jq -c '{master: .link_rule | {budget_ms_max_used, too_noisy, own_stall_ms_max, peer_stall_ms_max, gaps_coasted}}' "$here/out/master.json")"
+    [[ $holds -le $allowed ]] || { echo "FAIL: $holds HOLDs > $allowed"; fail=1; }
 fi
 if [[ -s "$here/out/master.json" ]]; then
     echo "== master.json digest"

@@ -70,7 +70,8 @@ if [[ $fail == 0 ]]; then
         + ([.[1].state_transitions[] | select(.to == "hold")] | length)' \
         "$OUT/slave.json" "$OUT/master.json")
     proven=$(jq -s '[.[].hold.entries_without_link_fault] | add' "$OUT/slave.json" "$OUT/master.json")
-    allowed=$(awk -v d="$DURATION" -v m="$MAX_HOLDS_PER_MIN" 'BEGIN { printf "%d", m * d / 60 }')
+    allowed=$(awk -v d="$DURATION" -v m="$MAX_HOLDS_PER_MIN" \
+        'BEGIN { a = m * d / 60; printf "%d", (a == int(a)) ? a : int(a) + 1 }')
     enabled=$(jq -e 'any(.state_transitions[]; .to == "enabled")' "$OUT/slave.json" >/dev/null && echo yes || echo no)
     echo "HOLDs during the run, both stations: $holds ($proven of them proven host stalls by the stations; allowed $allowed for $DURATION s); slave reached ENABLED: $enabled"
     [[ $holds -le $allowed && $enabled == yes ]] || fail=1

@@ -34,6 +34,8 @@ pub struct MasterInput {
     pub slave_is_new: bool,
     /// Its arrival time, monotonic s.
     pub slave_arrival_s: f64,
+    /// Largest delivery excess of the slave states received since the previous tick, s.
+    pub slave_delivery_excess_s: f64,
     /// Now, monotonic s.
     pub now_s: f64,
     /// The slave's liveliness token is gone.
@@ -354,6 +356,8 @@ impl<const N: usize> MasterCore<N> {
                 self.link.feed(input.slave_arrival_s, st.seq, st.sent_ns);
             }
         }
+        self.link
+            .note_delivery_excess(input.now_s, input.slave_delivery_excess_s);
         let check = self.link.check(input.now_s);
         self.note_link_events(&check);
         let link = match check.status {

@@ -50,9 +50,10 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkHealthReporter, LinkSummary, RejectReason, RxCounters, StationArgs,
-    check_duration, init_tracing, load_config, print_ignoring_broken_pipe, spawn_recorder_feeder,
-    station_tokio_runtime, stop_on_signals, write_json, write_link_rule, write_transitions,
+    BurstLog, LinkHealthReporter, LinkSummary, RejectReason, RxCounters, StalenessFilter,
+    StationArgs, check_duration, init_tracing, load_config, print_ignoring_broken_pipe,
+    spawn_recorder_feeder, station_tokio_runtime, stop_on_signals, write_json, write_link_rule,
+    write_transitions,
 };
 use station_runtime::stats::LatencyHistogram;
 use station_runtime::teleop::{TeleopState, Transition, TransitionReason};
@@ -290,6 +291,12 @@ async fn run<const N: usize>(
         .zip(channels.map(|c| (c.slave_state_rx, c.rejected)));
     let burst = Mutex::new(BurstLog::new(Duration::from_secs(1)));
     let last_ack = AtomicU64::new(0);
+    // Measures how late slave states are delivered, for the link rule (nothing is rejected:
+    // a slave state commands nothing).
+    let delivery = Mutex::new(StalenessFilter::new(
+        Duration::from_secs(1),
+        Duration::from_secs(10),
+    ));
     let state_key = keys::slave_state(&rig);
     let _st_sub = session
         .declare_subscriber(&state_key)
@@ -300,6 +307,9 @@ async fn run<const N: usize>(
             match decode_as::<SlaveState>(&bytes) {
                 Ok(s) => {
                     sub_counters.accept(s.seq);
+                    if let Ok(mut f) = delivery.lock() {
+                        sub_counters.note_delivery_excess(f.excess_ns(now_unix, s.sent_ns));
+                    }
                     let ack = s.last_applied_setpoint_seq;
                     if ack != last_ack.swap(ack, Ordering::Relaxed) {
                         if let Some(t) = sub_times.get(ack) {
@@ -595,6 +605,7 @@ async fn run<const N: usize>(
     let rt_state = Arc::clone(&state_now);
     let rt_gone = Arc::clone(&slave_gone);
     let rt_stale = Arc::clone(&me_stale);
+    let rt_counters = Arc::clone(&st_counters);
     let rt_peer_fault = Arc::clone(&peer_fault);
     let rt_thread = thread::Builder::new()
         .name("master-rt".into())
@@ -623,6 +634,7 @@ async fn run<const N: usize>(
                         OperatorCommand::SetNullSpaceMode(m) => input.set_mode = Some(m),
                     }
                 }
+                input.slave_delivery_excess_s = rt_counters.take_delivery_excess_ns() as f64 * 1e-9;
                 let s = st_reader.read();
                 if s.is_published() {
                     input.slave = Some(s.value);

@@ -23,17 +23,21 @@
 //! 4. **The budget follows the hosts' measured noise, within bounds.** The budget is the
 //!    configured one (20 ms by default) unless the stalls measured in the last minute need
 //!    more: `budget = clamp(2 * stall + 2 periods, configured, budget_max)`, where `stall` is
-//!    the larger of this station's own loop stall and the peer's (the interval
-//!    between two consecutive peer messages as the peer stamped them, `sent_ns`). Twice the
+//!    the largest of three measured stalls: this station's own loop's, the peer's (the interval
+//!    between two consecutive peer messages as the peer stamped them, `sent_ns`) and the
+//!    delivery path's (how much longer than the fastest recent delivery a message took: a
+//!    receive thread starved on a loaded host). Twice the
 //!    stall, because a gap can be a stall of the sender and one of the receiver back to back
 //!    (measured: 48 ms gaps on a host whose single stalls stayed under 25 ms). Of each kind of
 //!    stall the *second* longest of the last minute counts: the longest is forgiven, so that
 //!    one outlier (a process start-up, a one-off hiccup) neither stretches the budget for a
 //!    minute nor calls the host noisy; the price is at most about one HOLD a minute. It rises at
 //!    once on a stall and falls back one minute after the last one (hysteresis: a noisy host
-//!    stays "noisy" for a minute). A lost or cut link cannot raise it: a cut loses or delays
-//!    messages, it neither makes the peer stamp consecutive messages far apart nor makes this
-//!    station's loop late. With `adaptive = false` the budget stays the configured one and the
+//!    stays "noisy" for a minute). One cut cannot raise it: a cut neither makes the peer stamp
+//!    consecutive messages far apart nor makes this station's loop late, and the messages it
+//!    delays count once, as the forgiven outlier (those delayed beyond the staleness filter's
+//!    50 ms are rejected and never counted). A link that drops out for tens of milliseconds
+//!    twice a minute is a jittery link, and coasted like one. With `adaptive = false` the budget stays the configured one and the
 //!    station only says that the host is too noisy for it.
 //! 5. **Resume without a jump** (the slave's part, in its control core): after a coast the
 //!    command catches up with the new setpoint at a bounded speed, or re-ALIGNs when the
@@ -277,6 +281,9 @@ pub struct LinkRuleStats {
     pub own_stall_ms_max: f64,
     /// Largest interval between two consecutive peer messages as the peer stamped them, ms.
     pub peer_stall_ms_max: f64,
+    /// Largest delivery excess of a peer message (longer on the way than the fastest recent
+    /// ones), ms.
+    pub delivery_excess_ms_max: f64,
     /// Gaps (more than two periods) bridged by coasting, without a HOLD.
     pub gaps_coasted: u64,
     /// Longest gap bridged by coasting, ms.
@@ -322,6 +329,7 @@ pub struct LinkMonitor {
     prev_check_s: Option<f64>,
     own: NoiseWindow,
     peer: NoiseWindow,
+    delivery: NoiseWindow,
     stale: bool,
     stale_since_rx_s: Option<f64>,
     coasting: bool,
@@ -343,6 +351,7 @@ impl LinkMonitor {
             prev_check_s: None,
             own: NoiseWindow::new(),
             peer: NoiseWindow::new(),
+            delivery: NoiseWindow::new(),
             stale: false,
             stale_since_rx_s: None,
             coasting: false,
@@ -382,6 +391,26 @@ impl LinkMonitor {
         self.peer.covered()
     }
 
+    /// The delivery excess the budget covers (the second longest in the noise window), s.
+    #[must_use]
+    pub fn delivery_excess_s(&self) -> f64 {
+        self.delivery.covered()
+    }
+
+    /// Notes the largest delivery excess of the messages received since the previous tick
+    /// (how much longer than the fastest recent delivery they took, from the receive
+    /// callback's [`crate::station::StalenessFilter::excess_ns`]), at `now_s`. A receive thread
+    /// starved on a loaded host delays messages without the sender or this station's loop
+    /// stalling: this is the third kind of stall the budget covers. Messages rejected as stale
+    /// are not delivered and never counted here.
+    pub fn note_delivery_excess(&mut self, now_s: f64, excess_s: f64) {
+        if excess_s > 0.0 && excess_s.is_finite() {
+            self.delivery.record(now_s, excess_s.min(60.0));
+            self.stats.delivery_excess_ms_max =
+                self.stats.delivery_excess_ms_max.max(excess_s * 1e3);
+        }
+    }
+
     /// The budget in force now, s (rule 4).
     #[must_use]
     pub fn budget_s(&self) -> f64 {
@@ -394,8 +423,12 @@ impl LinkMonitor {
     }
 
     fn needed_budget_s(&self) -> f64 {
-        self.rule
-            .needed_budget_s(self.own.covered().max(self.peer.covered()))
+        self.rule.needed_budget_s(
+            self.own
+                .covered()
+                .max(self.peer.covered())
+                .max(self.delivery.covered()),
+        )
     }
 
     /// Whether the measured noise needs more than the configured budget.
@@ -466,6 +499,7 @@ impl LinkMonitor {
         }
         self.prev_check_s = Some(now_s);
         self.peer.advance(now_s);
+        self.delivery.advance(now_s);
         let budget_s = self.budget_s();
         self.stats.budget_ms_final = budget_s * 1e3;
         self.stats.budget_ms_max_used = self.stats.budget_ms_max_used.max(budget_s * 1e3);
@@ -548,7 +582,8 @@ pub struct LinkHealthSnapshot {
     pub budget_max_s: f64,
     /// The own loop stall the budget covers (second longest in the noise window), s.
     pub own_stall_s: f64,
-    /// The peer stall the budget covers (second longest in the noise window), s.
+    /// The peer stall the budget covers (second longest in the noise window): the peer's
+    /// messages sent late or delivered late, s.
     pub peer_stall_s: f64,
     /// The host is too noisy for the configured budget.
     pub too_noisy: bool,
@@ -608,7 +643,7 @@ impl LinkMonitor {
                 self.rule.budget_s
             },
             own_stall_s: self.own.covered(),
-            peer_stall_s: self.peer.covered(),
+            peer_stall_s: self.peer.covered().max(self.delivery.covered()),
             too_noisy: self.too_noisy(),
             hold_entries,
             hold_entries_without_link_fault: hold_without_link_fault,
@@ -1085,5 +1120,27 @@ mod tests {
                 .unwrap()
                 .contains("not adaptive")
         );
+    }
+
+    /// A receive thread starved twice for 40 ms (messages delivered late in a burst, none
+    /// lost, the sender and this loop on time) raises the budget like any other stall.
+    #[test]
+    fn delivery_stalls_raise_the_budget_too() {
+        let mut link = LinkMonitor::new(rule(true));
+        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        link.note_delivery_excess(t, 0.040);
+        assert!((link.budget_s() - 0.020).abs() < 1e-12); // one: forgiven
+        let (_, t) = steady(&mut link, seq, t, 10);
+        link.note_delivery_excess(t, 0.040);
+        link.note_delivery_excess(t, f64::NAN);
+        link.note_delivery_excess(t, -1.0);
+        assert!(
+            (link.budget_s() - 0.082).abs() < 1e-9,
+            "{}",
+            link.budget_s()
+        );
+        assert!((link.delivery_excess_s() - 0.040).abs() < 1e-12);
+        assert!((link.stats().delivery_excess_ms_max - 40.0).abs() < 1e-9);
+        assert!((link.snapshot(0, 0).peer_stall_s - 0.040).abs() < 1e-12);
     }
 }

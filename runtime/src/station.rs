@@ -281,6 +281,13 @@ impl StalenessFilter {
     /// Whether a message sent at `sent_ns` (sender's clock) and received at `received_ns`
     /// (ours, same epoch) is fresh. Every message, fresh or not, updates the estimate.
     pub fn is_fresh(&mut self, received_ns: u64, sent_ns: u64) -> bool {
+        self.excess_ns(received_ns, sent_ns) <= self.max_extra_ns
+    }
+
+    /// How much longer than the fastest recent delivery a message sent at `sent_ns` and
+    /// received at `received_ns` took, ns (0 for the fastest); updates the estimate like
+    /// [`Self::is_fresh`]. The link rule counts it as a stall of the delivery path.
+    pub fn excess_ns(&mut self, received_ns: u64, sent_ns: u64) -> i128 {
         let now = i128::from(received_ns);
         let apparent = now - i128::from(sent_ns);
         match self.window_start {
@@ -297,13 +304,16 @@ impl StalenessFilter {
         }
         self.current_min = self.current_min.min(apparent);
         let floor = self.current_min.min(self.previous_min);
-        apparent - floor <= self.max_extra_ns
+        apparent - floor
     }
 }
 
 /// Receive-side counters of one topic (lock-free, shared with the subscriber callback).
 #[derive(Debug, Default)]
 pub struct RxCounters {
+    /// Largest delivery excess of a valid message since the control thread last took it, ns
+    /// (see [`StalenessFilter::excess_ns`] and [`Self::take_delivery_excess_ns`]).
+    pub delivery_excess_ns: AtomicU64,
     /// Valid messages.
     pub rx: AtomicU64,
     /// Gaps in the sender's sequence numbers (messages lost or reordered), summed.
@@ -314,6 +324,18 @@ pub struct RxCounters {
 }
 
 impl RxCounters {
+    /// Notes the delivery excess of a valid message (negative counts as 0).
+    pub fn note_delivery_excess(&self, excess_ns: i128) {
+        let ns = u64::try_from(excess_ns.max(0)).unwrap_or(u64::MAX);
+        self.delivery_excess_ns.fetch_max(ns, Ordering::Relaxed);
+    }
+
+    /// The largest delivery excess since the previous call, ns, and a reset (lock-free: for
+    /// the control thread, once per tick).
+    pub fn take_delivery_excess_ns(&self) -> u64 {
+        self.delivery_excess_ns.swap(0, Ordering::Relaxed)
+    }
+
     /// Counts a rejected payload.
     pub fn reject(&self, why: RejectReason) {
         self.rejected[why.index()].fetch_add(1, Ordering::Relaxed);
@@ -586,11 +608,12 @@ pub fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &str) {
     };
     let _ = writeln!(
         text,
-        "link rule budget {:.0} ms (in force up to {:.0} ms, {adapt}); {noisy}; stalls: own {:.1} ms, {peer} {:.1} ms; {} gaps coasted (longest {:.1} ms)",
+        "link rule budget {:.0} ms (in force up to {:.0} ms, {adapt}); {noisy}; longest stalls: own {:.1} ms, {peer} {:.1} ms, delivery {:.1} ms; {} gaps coasted (longest {:.1} ms)",
         stats.budget_ms,
         stats.budget_ms_max_used,
         stats.own_stall_ms_max,
         stats.peer_stall_ms_max,
+        stats.delivery_excess_ms_max,
         stats.gaps_coasted,
         stats.coast_ms_max,
     );

@@ -127,6 +127,7 @@ fn control_path_steady_state_allocates_nothing() {
                 link.feed(t, u64::from(k), u64::from(k) * 1_000_000);
             }
             let stalled = k % 10_000 == 5_000;
+            link.note_delivery_excess(t, if k % 7_000 == 0 { 0.03 } else { 0.0001 });
             let check = link.check(if stalled { t + 0.030 } else { t });
             let _ = link.snapshot(1, 1);
             let link = check.status;

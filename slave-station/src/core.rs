@@ -29,6 +29,8 @@ pub struct SlaveInput {
     pub fault_reset: bool,
     /// A Disengage command arrived this tick.
     pub disengage: bool,
+    /// Largest delivery excess of the setpoints received since the previous tick, s.
+    pub delivery_excess_s: f64,
 }
 
 /// What one step produced.
@@ -246,6 +248,8 @@ impl SlaveCore {
                 self.link.feed(input.arrival_s, sp.seq, sp.sent_ns);
             }
         }
+        self.link
+            .note_delivery_excess(input.now_s, input.delivery_excess_s);
         let check = self.link.check(input.now_s);
         match check.event {
             Some(LinkEvent::WentStale {
@@ -514,6 +518,7 @@ mod tests {
                 master_gone: false,
                 fault_reset: false,
                 disengage: false,
+                delivery_excess_s: 0.0,
             };
             out = Some(core.step(t, &input));
         }
@@ -587,6 +592,7 @@ mod tests {
             master_gone: false,
             fault_reset: false,
             disengage: false,
+            delivery_excess_s: 0.0,
         };
         core.step(t, &input)
     }

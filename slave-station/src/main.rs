@@ -165,15 +165,20 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 Ok(sp) if !SlaveCore::reachable(&robot, sp.position_m) => {
                     Err(RejectReason::OutOfWorkspace)
                 }
-                // Queued behind an outage (e.g. a TCP backlog after a cut): never applied.
-                Ok(sp)
-                    if !staleness
+                Ok(sp) => {
+                    // Queued behind an outage (e.g. a TCP backlog after a cut): never applied.
+                    // A fresh one's delivery excess feeds the link rule's noise estimate.
+                    let excess = staleness
                         .lock()
-                        .is_ok_and(|mut f| f.is_fresh(unix_time_ns(), sp.sent_ns)) =>
-                {
-                    Err(RejectReason::Stale)
+                        .map(|mut f| f.excess_ns(unix_time_ns(), sp.sent_ns))
+                        .unwrap_or(i128::MAX);
+                    if excess > SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128 {
+                        Err(RejectReason::Stale)
+                    } else {
+                        sub_counters.note_delivery_excess(excess);
+                        Ok(sp)
+                    }
                 }
-                Ok(sp) => Ok(sp),
                 Err(e) => Err(RejectReason::of(&e)),
             };
             match verdict {
@@ -364,6 +369,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let rt_stop = stop.clone();
     let rt_state = Arc::clone(&state_now);
     let rt_gone = Arc::clone(&master_gone);
+    let rt_counters = Arc::clone(&sp_counters);
     let recording = feeder.is_some();
     // Setpoint read at the tick -> state handed to the outbox; allocated here, not on the
     // control thread.
@@ -388,6 +394,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                     master_gone: rt_gone.load(Ordering::Relaxed),
                     fault_reset: false,
                     disengage: false,
+                    delivery_excess_s: rt_counters.take_delivery_excess_ns() as f64 * 1e-9,
                 };
                 while let Some(cmd) = cmd_rx.pop() {
                     match cmd {

@@ -618,7 +618,10 @@ mod tests {
         };
         let line = health_notice(&master, None).expect("noisy");
         assert!(line.starts_with("master: host too noisy"), "{line}");
-        assert!(line.contains("slave's sends 27.0 ms or more apart"), "{line}");
+        assert!(
+            line.contains("slave's sends 27.0 ms or more apart"),
+            "{line}"
+        );
     }
 
     #[test]
