@@ -29,7 +29,7 @@ use protocol::{
     Heartbeat, LinkHealth, Message, NullSpaceMode, OperatorCommand, SlaveState, StationRole,
     decode_as, encode_to_vec,
 };
-use station_runtime::net::NetArgs;
+use station_runtime::net::{NetArgs, Transport};
 use station_runtime::station::init_tracing;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -172,7 +172,12 @@ fn main() -> Result<()> {
         .build()
         .context("starting the tokio runtime")?;
     runtime.block_on(async {
-        let session = cli.net.open().await.context("opening the zenoh session")?;
+        // The stations' LowLatency transport by default: a session on zenoh's default
+        // transport beside them stopped receiving the slave's states on a loaded host (see the
+        // ignored regression test in tests/tests/stations.rs); `--transport default` still
+        // chooses it.
+        let net = cli.net.with_default_transport(Transport::LowLatency);
+        let session = net.open().await.context("opening the zenoh session")?;
         let result = match (&cli.command, cli.command.operator_command()) {
             (Command::Watch { duration }, _) => watch(&session, &rig, *duration).await,
             (_, Some(cmd)) => send(&session, &rig, cmd, cli.timeout_ms).await,
