@@ -41,7 +41,8 @@
 //!    station only says that the host is too noisy for it.
 //! 5. **Resume without a jump** (the slave's part, in its control core): after a coast the
 //!    command catches up with the new setpoint at a bounded speed, or re-ALIGNs when the
-//!    setpoint is farther than the alignment tolerance.
+//!    setpoint is farther than the alignment tolerance; a setpoint beyond the tracking-fault
+//!    threshold is followed as without a gap, so that it FAULTs as it would have.
 //!
 //! **Safety argument.** Nothing old moves the robot: from the first tick without a fresh
 //! message the command is the last valid one, held, with zero velocity; the slave comes to rest

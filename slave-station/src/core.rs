@@ -263,12 +263,18 @@ impl SlaveCore {
                 }
             }
             Some(LinkEvent::CoastEnded { .. }) => {
-                // Rule 5: no jump after a coast. Beyond the alignment tolerance, re-ALIGN.
-                let far = input.setpoint.is_some_and(|s| {
-                    (v2(s.position_m) - self.x_cmd).norm() > self.machine.config().align_tolerance_m
-                });
-                self.realign = far && self.machine.state() == TeleopState::Enabled;
-                self.catching_up = !self.realign;
+                // Rule 5: no jump after a coast. Within the alignment tolerance, catch up at a
+                // bounded speed; beyond it, re-ALIGN. A jump beyond the tracking-fault
+                // threshold is no motion the master could have made in a gap: it is followed as
+                // without a gap, so that it FAULTs exactly as it would have (a gap never turns
+                // a fault into something milder).
+                let cfg = self.machine.config();
+                let d = input
+                    .setpoint
+                    .map_or(0.0, |s| (v2(s.position_m) - self.x_cmd).norm());
+                let enabled = self.machine.state() == TeleopState::Enabled;
+                self.realign = enabled && d > cfg.align_tolerance_m && d <= cfg.tracking_fault_m;
+                self.catching_up = d <= cfg.align_tolerance_m;
             }
             None => {}
         }
@@ -723,6 +729,31 @@ mod tests {
                 .is_some_and(|m| m <= 0.0),
             "{:?}",
             core.hold
+        );
+    }
+
+    /// A coast that ends with a setpoint 6 cm away (beyond the 5 cm tracking-fault threshold:
+    /// a device glitch, not motion) FAULTs as it would without the gap.
+    #[test]
+    fn a_glitch_after_a_gap_still_faults() {
+        let mut core = SlaveCore::new(&SlaveConfig::default()).unwrap();
+        let x = [0.48, -0.30];
+        let (k0, seq) = enabled_at(&mut core, x);
+        for k in k0..k0 + 10 {
+            tick(&mut core, k, seq - 1, x, false, (k0 - 1) as f64);
+        }
+        let glitch = [x[0] + 0.06, x[1]];
+        let mut faulted = false;
+        for i in 0..50 {
+            let k = k0 + 10 + i;
+            let out = tick(&mut core, k, seq + i as u64, glitch, true, k as f64);
+            assert_ne!(out.state, TeleopState::Aligning);
+            faulted |= out.state == TeleopState::Fault;
+        }
+        assert!(faulted);
+        assert_eq!(
+            core.machine().last_fault(),
+            Some(TransitionReason::TrackingError)
         );
     }
 }

@@ -408,40 +408,46 @@ mod tests {
 
     #[test]
     fn requested_shifts_move_the_deadlines_and_are_not_overruns() {
-        // 1 kHz; ticks 10..20 ask for +100 us each, ticks 30..40 for -100 us each (within the
-        // quarter-period clamp), tick 50 for -10 ms (clamped to -250 us). A real overrun (a
-        // stall of the test machine beyond a period) applies no shift by design, so the run is
-        // repeated until one has none.
+        // 1 kHz; ticks 2..6 ask for +100 us each, ticks 8..12 for -100 us each (within the
+        // quarter-period clamp), tick 14 for -10 ms (clamped to -250 us). A real overrun or a
+        // late tick (a stall of the test machine) legitimately changes what is applied (no
+        // shift after an overrun, a negative shift limited so the next deadline is not in the
+        // past), so the behaviour is only defined for a run whose ticks were all on time: the
+        // 20 ms run is repeated until one is (on a host under noisy-host --profile noisy about
+        // one run in two is; 200 tries, at most ~4 s, make a miss practically impossible
+        // unless no 20 ms window of the host is quiet, and then it says so).
         let run = || {
             let mut rt = RtLoop::new(1_000).unwrap();
-            let mut deadlines = Vec::new();
+            let mut deadlines = Vec::with_capacity(32);
+            let mut max_late_ns = 0;
             let stats = rt.run_phased(|t, shift| {
                 deadlines.push(t.deadline_ns);
+                max_late_ns = max_late_ns.max(t.lateness_ns);
                 match t.cycle {
-                    10..20 => shift.request(100_000),
-                    30..40 => shift.request(-100_000),
-                    50 => shift.request(-10_000_000),
-                    59 => return ControlFlow::Break(()),
+                    2..6 => shift.request(100_000),
+                    8..12 => shift.request(-100_000),
+                    14 => shift.request(-10_000_000),
+                    19 => return ControlFlow::Break(()),
                     _ => {}
                 }
                 ControlFlow::Continue(())
             });
-            (stats, deadlines)
+            (stats, deadlines, max_late_ns)
         };
-        let (stats, deadlines) = (0..5)
+        let (stats, deadlines, _) = (0..200)
             .map(|_| run())
-            .find(|(stats, _)| stats.overruns == 0)
-            .expect("five runs in a row overran");
-        assert_eq!(stats.cycles, 60);
+            .find(|(stats, _, late)| stats.overruns == 0 && *late < 500_000)
+            .expect("200 runs of 20 ms in a row had a late tick: the host has no quiet 20 ms");
+        assert_eq!(stats.cycles, 20);
         let gap = |k: usize| deadlines[k + 1] as i64 - deadlines[k] as i64;
-        assert_eq!(gap(5), 1_000_000);
-        assert_eq!(gap(12), 1_100_000);
-        assert_eq!(gap(35), 900_000);
-        assert_eq!(gap(50), 750_000);
-        assert_eq!(gap(55), 1_000_000);
-        // Net: +1 ms - 1 ms - 0.25 ms over 59 periods.
-        let total = deadlines[59] as i64 - deadlines[0] as i64;
-        assert_eq!(total, 59_000_000 - 250_000);
+        assert_eq!(gap(0), 1_000_000);
+        assert_eq!(gap(3), 1_100_000);
+        assert_eq!(gap(9), 900_000);
+        assert_eq!(gap(14), 750_000);
+        assert_eq!(gap(16), 1_000_000);
+        // Net: +0.4 ms - 0.4 ms - 0.25 ms over 19 periods.
+        let total = deadlines[19] as i64 - deadlines[0] as i64;
+        assert_eq!(total, 19_000_000 - 250_000);
         assert_eq!(stats.phase_shift_ns, -250_000);
     }
 
