@@ -386,12 +386,13 @@ mod tests {
     fn runs_at_rate_without_drift() {
         let mut rt = RtLoop::new(1_000).unwrap();
         let mut first = 0;
-        let mut last = 0;
+        let mut last = (0, 0);
         let stats = rt.run(|t| {
             if t.cycle == 0 {
                 first = t.deadline_ns;
+                assert_eq!(t.index, 0);
             }
-            last = t.deadline_ns;
+            last = (t.index, t.deadline_ns);
             assert!(t.wake_ns >= t.deadline_ns);
             if t.index >= 200 {
                 ControlFlow::Break(())
@@ -399,8 +400,10 @@ mod tests {
                 ControlFlow::Continue(())
             }
         });
-        // Deadlines are exactly k ms after the start whatever the lateness was.
-        assert_eq!(last - first, 200 * 1_000_000);
+        // Deadlines are exactly k ms after the start whatever the lateness was (under load an
+        // overrun may skip past index 200: the last tick's index says where it landed).
+        assert!(last.0 >= 200, "{last:?}");
+        assert_eq!(last.1 - first, last.0 * 1_000_000);
         // Under load some deadlines may be skipped, never more ticks than deadlines.
         assert!(stats.cycles >= 20 && stats.cycles <= 201, "{stats:?}");
         assert!(stats.lateness_us.max >= stats.lateness_us.p50);
