@@ -55,12 +55,12 @@ echo
 fail=0
 for s in slave master; do
     [[ -s "$OUT/$s.json" ]] || { echo "FAIL: no $s summary"; fail=1; continue; }
-    jq -r --arg s "$s" 'def r: . * 10 | round / 10;
+    jq -r --arg s "$s" 'def r: (. // 0) * 10 | round / 10;
         "\($s): HOLD entries \(.hold.entries) (\(.hold.entries_without_link_fault) without a link fault), detect max \(.hold.detect_ms_max | r) ms; budget in force up to \(.link_rule.budget_ms_max_used | r) ms, too noisy for \(.link_rule.too_noisy_s | floor) s; longest stalls own \(.link_rule.own_stall_ms_max | r) ms, peer \(.link_rule.peer_stall_ms_max | r) ms, delivery \(.link_rule.delivery_excess_ms_max | r) ms; \(.link_rule.gaps_coasted) gaps coasted; loop overruns \(.loop.overruns), lateness p99 \(.loop.lateness_us.p99 | r) us max \(.loop.lateness_us.max | r) us"' "$OUT/$s.json"
     grep -E "WARN|ERROR" "$OUT/$s.log" | sed "s/^/  $s log: /" || true
 done
 if [[ -s "$OUT/load.json" ]]; then
-    jq -r 'def r: . * 10 | round / 10;
+    jq -r 'def r: (. // 0) * 10 | round / 10;
         "host bare 1 kHz loop during the run: lateness p50 \(.probe.p50_us | r) us, p99 \(.probe.p99_us | r) us, p99.9 \(.probe.p99_9_us | r) us, max \(.probe.max_us | r) us"' "$OUT/load.json" 2>/dev/null || true
 fi
 if [[ $fail == 0 ]]; then
