@@ -487,23 +487,15 @@ async fn run<const N: usize>(
     )?;
     let outbox_counters = Arc::clone(outbox.counters());
 
-    let health_key = keys::link_health(&rig, StationRole::Master);
-    let health_pub = session
-        .declare_publisher(health_key.clone())
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::InteractiveHigh)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("declaring publisher {health_key}"))?;
     // Link health: control thread -> latest buffer -> heartbeat task.
     let (mut health_w, mut health_r) = handover::latest(LinkHealthSnapshot::default());
-    let mut health = LinkHealthReporter::new(
-        StationRole::Master,
-        match config.device {
-            Device::Sim => "slave",
-            Device::External => "slave or device",
-        },
-    );
+    let peer = match config.device {
+        Device::Sim => "slave",
+        Device::External => "slave or device",
+    };
+    let mut health = LinkHealthReporter::declare(&session, &rig, StationRole::Master, peer)
+        .await
+        .map_err(anyhow::Error::msg)?;
 
     // Heartbeat task; it also reports changes of the slave-ME freshness in the log.
     let state_now = Arc::new(AtomicU8::new(0));
@@ -530,9 +522,7 @@ async fn run<const N: usize>(
             seq += 1;
             let snapshot = health_r.read();
             if snapshot.is_published() {
-                if let Some(bytes) = health.report(&snapshot.value, unix_time_ns()) {
-                    let _ = health_pub.put(bytes).await;
-                }
+                health.publish(&snapshot.value).await;
             }
             // An unreachable or absent slave leaves the master safely disengaged; say so once.
             if !reported_no_slave

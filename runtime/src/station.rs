@@ -548,17 +548,18 @@ pub fn write_transitions(text: &mut String, final_state: TeleopState, transition
 /// The heartbeat task's side of the link rule: turns the control thread's
 /// [`LinkHealthSnapshot`]s into [`protocol::LinkHealth`] messages and says once, in the log,
 /// when the host becomes too noisy for the configured budget and when it is quiet again.
-#[derive(Debug, Clone)]
 pub struct LinkHealthReporter {
     role: protocol::StationRole,
     peer: &'static str,
     seq: u64,
     notice: NoiseNotice,
     start: Instant,
+    publisher: Option<zenoh::pubsub::Publisher<'static>>,
 }
 
 impl LinkHealthReporter {
-    /// A reporter for the station `role`, whose peer is called `peer` in the log.
+    /// A reporter for the station `role`, whose peer is called `peer` in the log (no
+    /// publisher: [`Self::report`] only).
     #[must_use]
     pub fn new(role: protocol::StationRole, peer: &'static str) -> Self {
         Self {
@@ -567,6 +568,36 @@ impl LinkHealthReporter {
             seq: 0,
             notice: NoiseNotice::default(),
             start: Instant::now(),
+            publisher: None,
+        }
+    }
+
+    /// A reporter that publishes on `teleop/<rig>/health/<role>` (drop congestion control,
+    /// the heartbeat's priority).
+    pub async fn declare(
+        session: &zenoh::Session,
+        rig: &protocol::keys::Rig,
+        role: protocol::StationRole,
+        peer: &'static str,
+    ) -> Result<Self, String> {
+        let key = protocol::keys::link_health(rig, role);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .priority(zenoh::qos::Priority::InteractiveHigh)
+            .await
+            .map_err(|e| format!("declaring publisher {key}: {e}"))?;
+        Ok(Self {
+            publisher: Some(publisher),
+            ..Self::new(role, peer)
+        })
+    }
+
+    /// [`Self::report`], then puts the message (a failed put is dropped, like a heartbeat).
+    pub async fn publish(&mut self, snapshot: &LinkHealthSnapshot) {
+        let bytes = self.report(snapshot, crate::recorder::unix_time_ns());
+        if let (Some(bytes), Some(p)) = (bytes, &self.publisher) {
+            let _ = p.put(bytes).await;
         }
     }
 

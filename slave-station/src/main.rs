@@ -308,18 +308,11 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     )?;
     let outbox_counters = Arc::clone(outbox.counters());
 
-    let health_key = keys::link_health(&rig, StationRole::Slave);
-    let health_pub = session
-        .declare_publisher(health_key.clone())
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::InteractiveHigh)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("declaring publisher {health_key}"))?;
-
     // Heartbeat task, with the link health (control thread -> latest buffer -> here).
     let (mut health_w, mut health_r) = handover::latest(LinkHealthSnapshot::default());
-    let mut health = LinkHealthReporter::new(StationRole::Slave, "master");
+    let mut health = LinkHealthReporter::declare(&session, &rig, StationRole::Slave, "master")
+        .await
+        .map_err(anyhow::Error::msg)?;
     let state_now = Arc::new(AtomicU8::new(0));
     let hb_state = Arc::clone(&state_now);
     let hb_stop = stop.clone();
@@ -331,9 +324,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
             tick.tick().await;
             let snapshot = health_r.read();
             if snapshot.is_published() {
-                if let Some(bytes) = health.report(&snapshot.value, unix_time_ns()) {
-                    let _ = health_pub.put(bytes).await;
-                }
+                health.publish(&snapshot.value).await;
             }
             seq += 1;
             let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
