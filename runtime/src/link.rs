@@ -697,19 +697,24 @@ impl NoiseNotice {
             } else {
                 "HOLD budget kept (not adaptive): brief gaps will cost a HOLD".to_owned()
             };
-            let peer_part = if snapshot.peer_stall_s > 0.0 {
-                format!(
-                    " and the {peer}'s messages came {:.1} ms or more apart",
+            let mut stalls = Vec::with_capacity(2);
+            if snapshot.own_stall_s > 0.0 {
+                stalls.push(format!(
+                    "this station's loop stalled {:.1} ms or longer",
+                    ms(snapshot.own_stall_s)
+                ));
+            }
+            if snapshot.peer_stall_s > 0.0 {
+                stalls.push(format!(
+                    "the {peer}'s messages came {:.1} ms or more apart",
                     ms(snapshot.peer_stall_s)
-                )
-            } else {
-                String::new()
-            };
+                ));
+            }
             format!(
-                "host too noisy for the {:.0} ms HOLD budget: this station's loop stalled \
-                 {:.1} ms or longer{peer_part} at least twice in the last 60 s; {what}",
+                "host too noisy for the {:.0} ms HOLD budget: {} at least twice in the last 60 s; \
+                 {what}",
                 ms(snapshot.budget_configured_s),
-                ms(snapshot.own_stall_s),
+                stalls.join(" and "),
             )
         } else {
             format!(
