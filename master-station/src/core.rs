@@ -786,8 +786,9 @@ mod tests {
         }
     }
 
-    /// A 15 ms pause of the slave states is coasted (no HOLD); a 40 ms one HOLDs (the budget
-    /// stays 20 ms until a second stall is seen: the longest one of a minute is forgiven) and,
+    /// A 15 ms pause of the slave states is coasted (no HOLD); after the 2 s start-up warm-up,
+    /// a 40 ms one HOLDs (the budget stays 20 ms until a second stall is seen: the longest one
+    /// of a minute is forgiven) and,
     /// since the slave itself sent nothing and nothing was lost, counts as a HOLD without a
     /// link fault; after two of them the budget covers such pauses, so the third is coasted.
     #[test]
@@ -798,7 +799,7 @@ mod tests {
         assert_eq!(core.stats.hold.entries, 0);
         assert_eq!(core.link().stats().gaps_coasted, 1);
         let mut core = self::core();
-        run_with_gaps(&mut core, 4000, &[(1000, 40), (2000, 40), (3000, 40)]);
+        run_with_gaps(&mut core, 5500, &[(2500, 40), (3500, 40), (4500, 40)]);
         assert_eq!(core.machine().state(), TeleopState::Enabled);
         let h = core.stats.hold;
         assert_eq!((h.entries, h.entries_without_link_fault), (2, 2), "{h:?}");

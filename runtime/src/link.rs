@@ -37,7 +37,9 @@
 //!    consecutive messages far apart nor makes this station's loop late, and the messages it
 //!    delays count once, as the forgiven outlier (those delayed beyond the staleness filter's
 //!    50 ms are rejected and never counted). A link that drops out for tens of milliseconds
-//!    twice a minute is a jittery link, and coasted like one. With `adaptive = false` the budget stays the configured one and the
+//!    twice a minute is a jittery link, and coasted like one. Stalls in a station's first two
+//!    seconds (and in the first two seconds of a peer's messages) are start-up transients,
+//!    reported but not fed to the budget. With `adaptive = false` the budget stays the configured one and the
 //!    station only says that the host is too noisy for it.
 //! 5. **Resume without a jump** (the slave's part, in its control core): after a coast the
 //!    command catches up with the new setpoint at a bounded speed, or re-ALIGNs when the
@@ -105,6 +107,10 @@ impl LinkRule {
     pub const BUCKET_S: f64 = 10.0;
     /// Buckets in the noise window (6 x 10 s: the last minute).
     pub const BUCKETS: usize = 6;
+    /// Stalls in the first this many seconds of a station's loop (and of a peer's messages)
+    /// are start-up transients (threads created, the session opening, first page faults),
+    /// not the host's noise: they are reported but do not feed the budget.
+    pub const WARMUP_S: f64 = 2.0;
 
     /// The rule for a station at `rate_hz` with `budget_ms` and `settings`.
     pub fn new(
@@ -328,6 +334,8 @@ pub struct LinkMonitor {
     /// Own stall time accumulated since the last valid message, s.
     blind_s: f64,
     prev_check_s: Option<f64>,
+    first_check_s: Option<f64>,
+    first_rx_s: Option<f64>,
     own: NoiseWindow,
     peer: NoiseWindow,
     delivery: NoiseWindow,
@@ -350,6 +358,8 @@ impl LinkMonitor {
             last_sent_ns: None,
             blind_s: 0.0,
             prev_check_s: None,
+            first_check_s: None,
+            first_rx_s: None,
             own: NoiseWindow::new(),
             peer: NoiseWindow::new(),
             delivery: NoiseWindow::new(),
@@ -406,7 +416,12 @@ impl LinkMonitor {
     /// are not delivered and never counted here.
     pub fn note_delivery_excess(&mut self, now_s: f64, excess_s: f64) {
         if excess_s > 0.0 && excess_s.is_finite() {
-            self.delivery.record(now_s, excess_s.min(60.0));
+            if self
+                .first_rx_s
+                .is_some_and(|first| now_s - first >= LinkRule::WARMUP_S)
+            {
+                self.delivery.record(now_s, excess_s.min(60.0));
+            }
             self.stats.delivery_excess_ms_max =
                 self.stats.delivery_excess_ms_max.max(excess_s * 1e3);
         }
@@ -462,10 +477,13 @@ impl LinkMonitor {
             .last_sent_ns
             .map_or(0.0, |s| sent_ns.saturating_sub(s) as f64 * 1e-9);
         let arrival_gap_s = self.last_rx_s.map_or(0.0, |last| arrival_s - last);
+        let first_rx = *self.first_rx_s.get_or_insert(arrival_s);
         if seq_delta == 1 {
             // Consecutive messages: how far apart the peer itself sent them. Capped so that a
             // wall-clock step of the peer cannot claim more than a minute.
-            self.peer.record(arrival_s, sent_gap_s.min(60.0));
+            if arrival_s - first_rx >= LinkRule::WARMUP_S {
+                self.peer.record(arrival_s, sent_gap_s.min(60.0));
+            }
             self.stats.peer_stall_ms_max = self.stats.peer_stall_ms_max.max(sent_gap_s * 1e3);
         }
         self.newest = Some((seq_delta, sent_gap_s, arrival_gap_s));
@@ -487,7 +505,12 @@ impl LinkMonitor {
                     rx.max(prev + self.rule.period_s)
                 });
                 self.blind_s += (now_s - from).max(0.0);
-                self.own.record(now_s, stall);
+                if self
+                    .first_check_s
+                    .is_some_and(|first| now_s - first >= LinkRule::WARMUP_S)
+                {
+                    self.own.record(now_s, stall);
+                }
                 self.stats.own_stall_ms_max = self.stats.own_stall_ms_max.max(stall * 1e3);
             } else {
                 self.own.advance(now_s);
@@ -499,6 +522,7 @@ impl LinkMonitor {
             }
         }
         self.prev_check_s = Some(now_s);
+        self.first_check_s.get_or_insert(now_s);
         self.peer.advance(now_s);
         self.delivery.advance(now_s);
         let budget_s = self.budget_s();
@@ -731,6 +755,8 @@ mod tests {
     use super::*;
 
     const MS: f64 = 1e-3;
+    /// Ticks of the start-up warm-up (plus a margin): stalls count after it.
+    const WARM: usize = 2_100;
 
     fn rule(adaptive: bool) -> LinkRule {
         LinkRule::new(
@@ -800,7 +826,7 @@ mod tests {
     #[test]
     fn quiet_host_detects_an_outage_within_the_configured_budget() {
         let mut link = LinkMonitor::new(rule(true));
-        let (_, t) = steady(&mut link, 1, 0.0, 5000);
+        let (_, t) = steady(&mut link, 1, 0.0, WARM + 5000);
         let last_rx = t - MS;
         let checks = silent(&mut link, t, 40);
         let (t_stale, c) = checks
@@ -833,7 +859,7 @@ mod tests {
     #[test]
     fn a_brief_gap_is_coasted_not_held() {
         let mut link = LinkMonitor::new(rule(false));
-        let (seq, t) = steady(&mut link, 1, 0.0, 100);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 100);
         let checks = silent(&mut link, t, 12);
         assert!(checks.iter().all(|(_, c)| c.status == LinkStatus::Ok));
         assert!(checks.iter().skip(3).all(|(_, c)| !c.fresh));
@@ -852,7 +878,7 @@ mod tests {
     #[test]
     fn own_stall_is_not_evidence_against_the_link() {
         let mut link = LinkMonitor::new(rule(false));
-        let (seq, t) = steady(&mut link, 1, 0.0, 100);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 100);
         // Our loop sleeps 35 ms (the peer's messages meanwhile queue in our socket).
         let late = t + 35.0 * MS;
         let c = link.check(late);
@@ -881,7 +907,7 @@ mod tests {
     #[test]
     fn the_budget_rises_with_peer_stalls_and_classifies_them() {
         let mut link = LinkMonitor::new(rule(true));
-        let (mut seq, mut t) = steady(&mut link, 1, 0.0, 100);
+        let (mut seq, mut t) = steady(&mut link, 1, 0.0, WARM + 100);
         for round in 0..2 {
             // The peer stalls 30 ms: nothing is sent; the next message is the next in sequence.
             let checks = silent(&mut link, t, 30);
@@ -929,7 +955,7 @@ mod tests {
     #[test]
     fn one_outlier_does_not_stretch_the_budget() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 10);
         let t = t + 0.055;
         link.feed(t, seq, (t * 1e9) as u64);
         link.check(t);
@@ -947,7 +973,7 @@ mod tests {
     #[test]
     fn the_budget_falls_back_after_a_quiet_minute() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 10);
         let t = t + 40.0 * MS;
         link.check(t); // own stall of ~39 ms
         let (seq, t) = steady(&mut link, seq, t, 10);
@@ -972,7 +998,7 @@ mod tests {
     #[test]
     fn a_cut_does_not_raise_the_budget_and_is_a_link_fault() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 100);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 100);
         let checks = silent(&mut link, t, 200);
         let stale = checks
             .iter()
@@ -1010,7 +1036,7 @@ mod tests {
     fn the_budget_is_bounded_and_fixed_when_not_adaptive() {
         for adaptive in [true, false] {
             let mut link = LinkMonitor::new(rule(adaptive));
-            let (mut seq, mut t) = steady(&mut link, 1, 0.0, 10);
+            let (mut seq, mut t) = steady(&mut link, 1, 0.0, WARM + 10);
             // The peer stalls 1 s, twice.
             for _ in 0..2 {
                 t += 1.0;
@@ -1029,7 +1055,7 @@ mod tests {
     #[test]
     fn stale_within_the_ceiling_whatever_the_noise() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 10);
         let t = t + 5.0; // two 5 s peer stalls: budget at its ceiling
         link.feed(t, seq, (t * 1e9) as u64);
         link.check(t);
@@ -1068,7 +1094,7 @@ mod tests {
     #[test]
     fn snapshot_goes_on_the_wire_in_range() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 10);
         let t = t + 0.030;
         link.feed(t, seq, (t * 1e9) as u64);
         link.check(t);
@@ -1133,7 +1159,7 @@ mod tests {
     #[test]
     fn delivery_stalls_raise_the_budget_too() {
         let mut link = LinkMonitor::new(rule(true));
-        let (seq, t) = steady(&mut link, 1, 0.0, 10);
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 10);
         link.note_delivery_excess(t, 0.040);
         assert!((link.budget_s() - 0.020).abs() < 1e-12); // one: forgiven
         let (_, t) = steady(&mut link, seq, t, 10);
@@ -1148,5 +1174,26 @@ mod tests {
         assert!((link.delivery_excess_s() - 0.040).abs() < 1e-12);
         assert!((link.stats().delivery_excess_ms_max - 40.0).abs() < 1e-9);
         assert!((link.snapshot(0, 0).peer_stall_s - 0.040).abs() < 1e-12);
+    }
+
+    /// Stalls of a station's first two seconds (its own loop starting, the peer starting) are
+    /// start-up transients: reported, but the budget stays the configured one.
+    #[test]
+    fn start_up_stalls_do_not_feed_the_budget() {
+        let mut link = LinkMonitor::new(rule(true));
+        let (mut seq, mut t) = steady(&mut link, 1, 0.0, 10);
+        for _ in 0..3 {
+            t += 0.040;
+            link.check(t); // own stall
+            link.feed(t, seq, (t * 1e9) as u64); // and the peer's
+            link.note_delivery_excess(t, 0.040);
+            (seq, t) = steady(&mut link, seq + 1, t + MS, 100);
+        }
+        assert!(t < LinkRule::WARMUP_S);
+        assert!((link.budget_s() - 0.020).abs() < 1e-12);
+        assert!(!link.too_noisy());
+        assert!(link.stats().own_stall_ms_max > 38.0);
+        assert!(link.stats().peer_stall_ms_max > 39.0);
+        assert!(link.stats().delivery_excess_ms_max > 39.0);
     }
 }
