@@ -12,10 +12,10 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{MasterController, MasterGains, NullSpaceMode, Registration, TorquePlant};
 use protocol::{JointVec, Setpoint, SlaveState};
-use station_runtime::link::{GapCause, LinkCheck, LinkEvent, LinkMonitor, LinkRule};
+use station_runtime::link::{HoldBook, LinkMonitor, LinkRule};
 use station_runtime::stats::RunningMeanMax;
 use station_runtime::teleop::{
-    Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
+    Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition,
 };
 
 use crate::config::{Device, MasterConfig, Mode};
@@ -103,26 +103,11 @@ pub struct MasterStep {
     pub peer_fault: bool,
 }
 
-/// HOLD statistics (the master summary's `hold` object).
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
-pub struct MasterHoldStats {
-    /// Times HOLD was entered.
-    pub entries: u64,
-    /// HOLD entries that no link fault caused: every stale link recovered with a message that
-    /// was the next in its sender's sequence, stamped at least half the outage after the
-    /// previous one (a host stalled, not the link; see `station_runtime::link`).
-    pub entries_without_link_fault: u64,
-    /// Longest time from the last valid message to HOLD, ms.
-    pub detect_ms_max: f64,
-    /// Largest `detection - budget in force`, ms (`null` before any HOLD).
-    pub detect_over_budget_ms_max: Option<f64>,
-}
-
 /// Running statistics for the summary.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MasterStats {
-    /// HOLD statistics.
-    pub hold: MasterHoldStats,
+    /// HOLD statistics (the summary's `hold` object).
+    pub hold: HoldBook,
     /// Ticks with a stale slave ME while engaged (null space held).
     pub me_stale_ticks: u64,
     /// TMI while enabled.
@@ -149,11 +134,6 @@ pub struct MasterCore<const N: usize> {
     machine: TeleopMachine,
     link: LinkMonitor,
     device_link: LinkMonitor,
-    /// (detection latency, budget) of the newest stale detection not yet counted, s.
-    stale_detect: Option<(f64, f64)>,
-    /// The current HOLD came from a stale link: (a link recovered from a host stall, a link
-    /// recovered from a link fault).
-    hold_causes: Option<(bool, bool)>,
     clutch: Clutch<2>,
     registration: Registration,
     dt_s: f64,
@@ -228,8 +208,6 @@ impl<const N: usize> MasterCore<N> {
             machine: TeleopMachine::try_new(config.teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?,
             link: LinkMonitor::new(rule),
             device_link: LinkMonitor::new(rule),
-            stale_detect: None,
-            hold_causes: None,
             clutch: Clutch::new(),
             registration,
             dt_s: 1.0 / f64::from(config.rate_hz),
@@ -268,42 +246,6 @@ impl<const N: usize> MasterCore<N> {
         match self.device_link() {
             Some(d) if d.budget_s() > self.link.budget_s() => d,
             _ => &self.link,
-        }
-    }
-
-    /// Notes a link's events for the HOLD statistics.
-    fn note_link_events(&mut self, check: &LinkCheck) {
-        match check.event {
-            Some(LinkEvent::WentStale {
-                detect_latency_s,
-                budget_s,
-            }) => self.stale_detect = Some((detect_latency_s, budget_s)),
-            Some(LinkEvent::Recovered { cause, .. }) => {
-                if let Some((host, link)) = &mut self.hold_causes {
-                    match cause {
-                        GapCause::HostStall => *host = true,
-                        GapCause::Link => *link = true,
-                    }
-                }
-            }
-            _ => {}
-        }
-    }
-
-    /// Updates the HOLD statistics for a transition.
-    fn note_transition(&mut self, tr: &Transition) {
-        let hold = &mut self.stats.hold;
-        if tr.to == TeleopState::Hold {
-            hold.entries += 1;
-            self.hold_causes = (tr.reason == TransitionReason::LinkStale).then_some((false, false));
-            if let Some((detect_s, budget_s)) = self.stale_detect.take() {
-                hold.detect_ms_max = hold.detect_ms_max.max(detect_s * 1e3);
-                let over = (detect_s - budget_s) * 1e3;
-                hold.detect_over_budget_ms_max =
-                    Some(hold.detect_over_budget_ms_max.map_or(over, |m| m.max(over)));
-            }
-        } else if tr.from == TeleopState::Hold && self.hold_causes.take() == Some((true, false)) {
-            hold.entries_without_link_fault += 1;
         }
     }
 
@@ -359,7 +301,7 @@ impl<const N: usize> MasterCore<N> {
         self.link
             .note_delivery_excess(input.now_s, input.slave_delivery_excess_s);
         let check = self.link.check(input.now_s);
-        self.note_link_events(&check);
+        self.stats.hold.note_link(&check);
         let link = match check.status {
             LinkStatus::Ok => LinkStatus::Ok,
             _ if input.slave_gone => LinkStatus::Lost,
@@ -383,7 +325,7 @@ impl<const N: usize> MasterCore<N> {
                 }
             }
             let device_check = self.device_link.check(input.now_s);
-            self.note_link_events(&device_check);
+            self.stats.hold.note_link(&device_check);
             device_fresh = device_check.fresh;
             device_check.status
         };
@@ -423,7 +365,7 @@ impl<const N: usize> MasterCore<N> {
         };
         let mut transition = self.machine.step(t_s, &machine_input);
         if let Some(tr) = &transition {
-            self.note_transition(tr);
+            self.stats.hold.note_transition(tr);
         }
         let mut state = self.machine.state();
         if state != TeleopState::Fault {
@@ -459,7 +401,7 @@ impl<const N: usize> MasterCore<N> {
                     ..machine_input
                 };
                 if let Some(tr) = self.machine.step(t_s, &fi) {
-                    self.note_transition(&tr);
+                    self.stats.hold.note_transition(&tr);
                     transition = transition.or(Some(tr));
                     state = self.machine.state();
                 }

@@ -677,6 +677,69 @@ impl LinkMonitor {
     }
 }
 
+/// A station's HOLD book-keeping from its links' events and its transitions (the summaries'
+/// `hold` counts): entries, the ones no link fault caused, and the detection times.
+///
+/// A HOLD from a stale link counts as one without a link fault when, by the time it ends,
+/// every link that recovered said [`GapCause::HostStall`] and at least one did.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct HoldBook {
+    /// Times HOLD was entered.
+    pub entries: u64,
+    /// HOLD entries that no link fault caused (see above).
+    pub entries_without_link_fault: u64,
+    /// Longest time from the last valid message to HOLD, ms.
+    pub detect_ms_max: f64,
+    /// Largest `detection - budget in force` over the HOLD entries, ms (positive only when the
+    /// station's own loop stalled at the moment of detection; `null` before any HOLD).
+    pub detect_over_budget_ms_max: Option<f64>,
+    /// (detection latency, budget) of the newest stale detection not yet counted, s.
+    #[serde(skip)]
+    stale_detect: Option<(f64, f64)>,
+    /// While in a HOLD from a stale link: (a link recovered from a host stall, a link
+    /// recovered from a link fault).
+    #[serde(skip)]
+    causes: Option<(bool, bool)>,
+}
+
+impl HoldBook {
+    /// Notes a link's check (call for every watched link, before the state machine's step).
+    pub fn note_link(&mut self, check: &LinkCheck) {
+        match check.event {
+            Some(LinkEvent::WentStale {
+                detect_latency_s,
+                budget_s,
+            }) => self.stale_detect = Some((detect_latency_s, budget_s)),
+            Some(LinkEvent::Recovered { cause, .. }) => {
+                if let Some((host, link)) = &mut self.causes {
+                    match cause {
+                        GapCause::HostStall => *host = true,
+                        GapCause::Link => *link = true,
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Notes a transition of the station's state machine.
+    pub fn note_transition(&mut self, tr: &crate::teleop::Transition) {
+        use crate::teleop::{TeleopState, TransitionReason};
+        if tr.to == TeleopState::Hold {
+            self.entries += 1;
+            self.causes = (tr.reason == TransitionReason::LinkStale).then_some((false, false));
+            if let Some((detect_s, budget_s)) = self.stale_detect.take() {
+                self.detect_ms_max = self.detect_ms_max.max(detect_s * 1e3);
+                let over = (detect_s - budget_s) * 1e3;
+                self.detect_over_budget_ms_max =
+                    Some(self.detect_over_budget_ms_max.map_or(over, |m| m.max(over)));
+            }
+        } else if tr.from == TeleopState::Hold && self.causes.take() == Some((true, false)) {
+            self.entries_without_link_fault += 1;
+        }
+    }
+}
+
 /// Says once, clearly, when the host becomes too noisy for the configured budget and when it
 /// is quiet again: feed it snapshots (e.g. at the heartbeat rate), log what it returns. After
 /// a notice, the next one waits at least [`NoiseNotice::MIN_INTERVAL_S`], so a host on the edge

@@ -4,7 +4,7 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{JointPd, PlanarRobot, TorquePlant};
 use protocol::{FaultReason, JointVec, Setpoint, SlaveState, Spd2};
-use station_runtime::link::{GapCause, LinkEvent, LinkMonitor, LinkRule, LinkRuleStats};
+use station_runtime::link::{HoldBook, LinkEvent, LinkMonitor, LinkRule, LinkRuleStats};
 use station_runtime::stats::{LatencyHistogram, RunningMeanMax};
 use station_runtime::teleop::{
     LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
@@ -65,17 +65,9 @@ pub struct SlaveOutput {
 /// Hold statistics (the summary's `hold` object).
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct HoldStats {
-    /// Times HOLD was entered.
-    pub entries: u64,
-    /// HOLD entries that no link fault caused: the setpoint that ended them was the next in
-    /// the master's sequence and the master had stamped it at least half the outage after the
-    /// previous one (the master's host stalled, not the link; see `station_runtime::link`).
-    pub entries_without_link_fault: u64,
-    /// Longest time from the last valid setpoint to HOLD, ms.
-    pub detect_ms_max: f64,
-    /// Largest `detection - budget in force` over the HOLD entries, ms (positive only when the
-    /// slave's own loop stalled at the moment of detection; `null` before any HOLD).
-    pub detect_over_budget_ms_max: Option<f64>,
+    /// Entries, the ones no link fault caused, detection times (flattened into `hold`).
+    #[serde(flatten)]
+    pub counts: HoldBook,
     /// Largest end-effector distance from the HOLD entry position while holding, m.
     pub drift_m_max: f64,
     /// Largest per-cycle step of the commanded position from entering ALIGNING (after HOLD,
@@ -99,10 +91,6 @@ pub struct SlaveCore {
     hold_x: Vector2<f64>,
     last_me: Spd2,
     resume_until_s: Option<f64>,
-    /// (detection latency, budget in force) of the last stale detection, s.
-    stale_detect: Option<(f64, f64)>,
-    /// The current HOLD came from a stale link and has not been classified yet.
-    hold_unclassified: bool,
     /// Catching up with the setpoint after a coast (rule 5 of `station_runtime::link`).
     catching_up: bool,
     /// Re-ALIGN on this tick: a coast ended with the setpoint beyond the alignment tolerance.
@@ -176,8 +164,6 @@ impl SlaveCore {
             hold_x: robot.forward(&q0),
             last_me: spd_of(&me).unwrap_or_default(),
             resume_until_s: None,
-            stale_detect: None,
-            hold_unclassified: false,
             catching_up: false,
             realign: false,
             tracking: RunningMeanMax::new(),
@@ -251,32 +237,20 @@ impl SlaveCore {
         self.link
             .note_delivery_excess(input.now_s, input.delivery_excess_s);
         let check = self.link.check(input.now_s);
-        match check.event {
-            Some(LinkEvent::WentStale {
-                detect_latency_s,
-                budget_s,
-            }) => self.stale_detect = Some((detect_latency_s, budget_s)),
-            Some(LinkEvent::Recovered { cause, .. }) => {
-                let unclassified = std::mem::take(&mut self.hold_unclassified);
-                if unclassified && cause == GapCause::HostStall {
-                    self.hold.entries_without_link_fault += 1;
-                }
-            }
-            Some(LinkEvent::CoastEnded { .. }) => {
-                // Rule 5: no jump after a coast. Within the alignment tolerance, catch up at a
-                // bounded speed; beyond it, re-ALIGN. A jump beyond the tracking-fault
-                // threshold is no motion the master could have made in a gap: it is followed as
-                // without a gap, so that it FAULTs exactly as it would have (a gap never turns
-                // a fault into something milder).
-                let cfg = self.machine.config();
-                let d = input
-                    .setpoint
-                    .map_or(0.0, |s| (v2(s.position_m) - self.x_cmd).norm());
-                let enabled = self.machine.state() == TeleopState::Enabled;
-                self.realign = enabled && d > cfg.align_tolerance_m && d <= cfg.tracking_fault_m;
-                self.catching_up = d <= cfg.align_tolerance_m;
-            }
-            None => {}
+        self.hold.counts.note_link(&check);
+        if let Some(LinkEvent::CoastEnded { .. }) = check.event {
+            // Rule 5: no jump after a coast. Within the alignment tolerance, catch up at a
+            // bounded speed; beyond it, re-ALIGN. A jump beyond the tracking-fault
+            // threshold is no motion the master could have made in a gap: it is followed as
+            // without a gap, so that it FAULTs exactly as it would have (a gap never turns
+            // a fault into something milder).
+            let cfg = self.machine.config();
+            let d = input
+                .setpoint
+                .map_or(0.0, |s| (v2(s.position_m) - self.x_cmd).norm());
+            let enabled = self.machine.state() == TeleopState::Enabled;
+            self.realign = enabled && d > cfg.align_tolerance_m && d <= cfg.tracking_fault_m;
+            self.catching_up = d <= cfg.align_tolerance_m;
         }
         let link = match check.status {
             LinkStatus::Ok => LinkStatus::Ok,
@@ -450,19 +424,9 @@ impl SlaveCore {
             self.q_des = self.q_hold;
             self.x_cmd = ee;
         }
+        self.hold.counts.note_transition(tr);
         if tr.to == TeleopState::Hold {
-            self.hold.entries += 1;
             self.hold_x = ee;
-            self.hold_unclassified = tr.reason == TransitionReason::LinkStale;
-            if let Some((detect_s, budget_s)) = self.stale_detect.take() {
-                self.hold.detect_ms_max = self.hold.detect_ms_max.max(detect_s * 1e3);
-                let over = (detect_s - budget_s) * 1e3;
-                self.hold.detect_over_budget_ms_max = Some(
-                    self.hold
-                        .detect_over_budget_ms_max
-                        .map_or(over, |m| m.max(over)),
-                );
-            }
         }
         if tr.from == TeleopState::Enabled {
             self.catching_up = false;
@@ -545,8 +509,8 @@ mod tests {
         // Setpoints stop: HOLD within the budget, and no drift.
         let out = run(&mut core, 1500, 100, target, false);
         assert_eq!(out.state, TeleopState::Hold);
-        assert_eq!(core.hold.entries, 1);
-        assert!(core.hold.detect_ms_max <= 20.0, "{:?}", core.hold);
+        assert_eq!(core.hold.counts.entries, 1);
+        assert!(core.hold.counts.detect_ms_max <= 20.0, "{:?}", core.hold);
         assert!(core.hold.drift_m_max < 1e-4, "{:?}", core.hold);
         // They come back: ALIGNING then ENABLED, no jump.
         let out = run(&mut core, 1600, 500, target, true);
@@ -641,7 +605,7 @@ mod tests {
             assert_eq!(out.state, TeleopState::Enabled);
         }
         assert_eq!(core.machine().total_transitions(), transitions);
-        assert_eq!(core.hold.entries, 0);
+        assert_eq!(core.hold.counts.entries, 0);
         assert_eq!(core.link_stats().gaps_coasted, 1);
         // Caught up at no more than align speed per tick (0.05 mm at 5 cm/s, 1 kHz).
         assert!(jump <= 0.05e-3 + 1e-12, "step {jump}");
@@ -708,7 +672,10 @@ mod tests {
         }
         assert_eq!(core.machine().state(), TeleopState::Enabled);
         assert_eq!(
-            (core.hold.entries, core.hold.entries_without_link_fault),
+            (
+                core.hold.counts.entries,
+                core.hold.counts.entries_without_link_fault
+            ),
             (1, 1)
         );
         // 40 ms of lost setpoints: the next one comes 40 numbers later.
@@ -720,11 +687,15 @@ mod tests {
             tick(&mut core, k + i, s + 40 + i as u64, x, true, (k + i) as f64);
         }
         assert_eq!(
-            (core.hold.entries, core.hold.entries_without_link_fault),
+            (
+                core.hold.counts.entries,
+                core.hold.counts.entries_without_link_fault
+            ),
             (2, 1)
         );
         assert!(
             core.hold
+                .counts
                 .detect_over_budget_ms_max
                 .is_some_and(|m| m <= 0.0),
             "{:?}",

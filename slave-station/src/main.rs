@@ -417,10 +417,10 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 let out = core.step(tick.t_s, &input);
                 rt_state.store(state_index(out.state), Ordering::Relaxed);
                 if tick.cycle % HEALTH_EVERY_CYCLES == 0 {
-                    health_w.publish(
-                        core.link()
-                            .snapshot(core.hold.entries, core.hold.entries_without_link_fault),
-                    );
+                    health_w.publish(core.link().snapshot(
+                        core.hold.counts.entries,
+                        core.hold.counts.entries_without_link_fault,
+                    ));
                 }
                 if tick.cycle % decimation == 0 {
                     let msg = core.state_message(&out, unix_time_ns());
@@ -559,9 +559,9 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let _ = writeln!(
         text,
         "hold      {} entries ({} without a link fault), detect max {:.1} ms, drift max {:.3} mm, resume jump max {:.3} mm",
-        core.hold.entries,
-        core.hold.entries_without_link_fault,
-        core.hold.detect_ms_max,
+        core.hold.counts.entries,
+        core.hold.counts.entries_without_link_fault,
+        core.hold.counts.detect_ms_max,
         core.hold.drift_m_max * 1e3,
         core.hold.resume_jump_m_max * 1e3
     );
