@@ -430,9 +430,12 @@ impl LinkMonitor {
     /// The budget in force now, s (rule 4).
     #[must_use]
     pub fn budget_s(&self) -> f64 {
-        let needed = self.needed_budget_s();
+        self.clamp_budget_s(self.needed_budget_s())
+    }
+
+    fn clamp_budget_s(&self, needed_s: f64) -> f64 {
         if self.rule.adaptive {
-            needed.clamp(self.rule.budget_s, self.rule.budget_max_s)
+            needed_s.clamp(self.rule.budget_s, self.rule.budget_max_s)
         } else {
             self.rule.budget_s
         }
@@ -516,19 +519,22 @@ impl LinkMonitor {
                 self.own.advance(now_s);
             }
         }
+        self.peer.advance(now_s);
+        self.delivery.advance(now_s);
+        // The noise windows are read once per check.
+        let needed_s = self.needed_budget_s();
+        let too_noisy = needed_s > self.rule.budget_s;
+        let budget_s = self.clamp_budget_s(needed_s);
         if let Some(prev) = self.prev_check_s {
-            if self.too_noisy() && now_s > prev {
+            if too_noisy && now_s > prev {
                 self.stats.too_noisy_s += now_s - prev;
             }
         }
         self.prev_check_s = Some(now_s);
         self.first_check_s.get_or_insert(now_s);
-        self.peer.advance(now_s);
-        self.delivery.advance(now_s);
-        let budget_s = self.budget_s();
         self.stats.budget_ms_final = budget_s * 1e3;
         self.stats.budget_ms_max_used = self.stats.budget_ms_max_used.max(budget_s * 1e3);
-        self.stats.too_noisy |= self.too_noisy();
+        self.stats.too_noisy |= too_noisy;
 
         let Some(last) = self.last_rx_s else {
             return LinkCheck {
