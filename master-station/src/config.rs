@@ -4,10 +4,10 @@
 //! the names. `master-station --print-default-config` prints it.
 
 use serde::{Deserialize, Serialize};
-use station_runtime::link::{LinkRule, LinkRuleSettings};
 use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::RtSettings;
-use station_runtime::teleop::TeleopConfig;
+use teleop::link::{LinkRule, LinkRuleSettings};
+use teleop::machine::TeleopConfig;
 
 /// Which master and null-space law.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]

@@ -12,11 +12,9 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{MasterController, MasterGains, NullSpaceMode, Registration, TorquePlant};
 use protocol::{JointVec, Setpoint, SlaveState};
-use station_runtime::link::{HoldBook, LinkMonitor, LinkRule};
-use station_runtime::stats::RunningMeanMax;
-use station_runtime::teleop::{
-    Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition,
-};
+use teleop::link::{HoldBook, LinkMonitor, LinkRule};
+use teleop::machine::{Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition};
+use teleop::stats::RunningMeanMax;
 
 use crate::config::{Device, MasterConfig, Mode};
 use crate::operator::Operator;
@@ -162,7 +160,7 @@ pub enum CoreError {
     },
     /// Bad tolerances or timeout.
     #[error(transparent)]
-    Teleop(#[from] station_runtime::teleop::TeleopConfigError),
+    Teleop(#[from] teleop::machine::TeleopConfigError),
 }
 
 fn jv<const N: usize>(v: &SVector<f64, N>) -> JointVec {
@@ -562,10 +560,7 @@ mod tests {
         assert_eq!(out.state, TeleopState::Fault);
         assert!(out.peer_fault);
         let tr = out.transition.unwrap();
-        assert_eq!(
-            tr.reason,
-            station_runtime::teleop::TransitionReason::PeerFault
-        );
+        assert_eq!(tr.reason, teleop::machine::TransitionReason::PeerFault);
         assert_eq!(tr.reason.as_str(), "peer_fault");
         // The setpoint tells the slave the master is not engaged.
         assert!(!out.setpoint.engaged);

@@ -9,10 +9,10 @@ use std::cell::Cell;
 use std::ops::ControlFlow;
 
 use station_runtime::handover::{latest, ring};
-use station_runtime::link::{LinkMonitor, LinkRule, LinkRuleSettings};
 use station_runtime::rt::RtLoop;
-use station_runtime::stats::LatencyHistogram;
-use station_runtime::teleop::{Clutch, TeleopConfig, TeleopInput, TeleopMachine, Transition};
+use teleop::link::{LinkMonitor, LinkRule, LinkRuleSettings};
+use teleop::machine::{Clutch, TeleopConfig, TeleopInput, TeleopMachine, Transition};
+use teleop::stats::LatencyHistogram;
 
 struct Counting;
 

@@ -4,10 +4,10 @@
 //! the names. `slave-station --print-default-config` prints this file with its defaults.
 
 use serde::{Deserialize, Serialize};
-use station_runtime::link::{LinkRule, LinkRuleSettings};
 use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::{PhaseLock, PhaseLockError, RtSettings};
-use station_runtime::teleop::TeleopConfig;
+use teleop::link::{LinkRule, LinkRuleSettings};
+use teleop::machine::TeleopConfig;
 
 /// Slave station configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

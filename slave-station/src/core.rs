@@ -4,11 +4,11 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::{JointPd, PlanarRobot, TorquePlant};
 use protocol::{FaultReason, JointVec, Setpoint, SlaveState, Spd2};
-use station_runtime::link::{HoldBook, LinkEvent, LinkMonitor, LinkRule, LinkRuleStats};
-use station_runtime::stats::{LatencyHistogram, RunningMeanMax};
-use station_runtime::teleop::{
+use teleop::link::{HoldBook, LinkEvent, LinkMonitor, LinkRule, LinkRuleStats};
+use teleop::machine::{
     LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
 };
+use teleop::stats::{LatencyHistogram, RunningMeanMax};
 
 use crate::config::SlaveConfig;
 
@@ -118,7 +118,7 @@ pub enum CoreError {
     InitialPose(#[from] control::IkError),
     /// Bad tolerances or timeout.
     #[error(transparent)]
-    Teleop(#[from] station_runtime::teleop::TeleopConfigError),
+    Teleop(#[from] teleop::machine::TeleopConfigError),
 }
 
 fn v2(a: [f64; 2]) -> Vector2<f64> {
@@ -460,7 +460,7 @@ impl SlaveCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use station_runtime::link::LinkRuleSettings;
+    use teleop::link::LinkRuleSettings;
 
     fn sp(seq: u64, x: [f64; 2]) -> Setpoint {
         Setpoint {

@@ -26,7 +26,6 @@ use protocol::keys::{self, Rig};
 use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, StationRole, decode_as};
 use serde_json::json;
 use station_runtime::handover::{self, RingReceiver};
-use station_runtime::link::LinkHealthSnapshot;
 use station_runtime::net::{NetArgs, Transport};
 use station_runtime::outbox::spawn_outbox_with;
 use station_runtime::recorder::{
@@ -34,13 +33,14 @@ use station_runtime::recorder::{
 };
 use station_runtime::rt::{RtLoop, StopFlag, apply_rt_settings, monotonic_ns};
 use station_runtime::station::{
-    BurstLog, LinkHealthReporter, LinkSummary, RejectReason, RxCounters, StalenessFilter,
-    StationArgs, check_duration, init_tracing, load_config, print_ignoring_broken_pipe,
-    spawn_recorder_feeder, station_tokio_runtime, stop_on_signals, write_json, write_link_rule,
-    write_transitions,
+    BurstLog, LinkHealthReporter, LinkSummary, RxCounters, StationArgs, check_duration,
+    init_tracing, load_config, print_ignoring_broken_pipe, spawn_recorder_feeder,
+    station_tokio_runtime, stop_on_signals, write_json, write_link_rule, write_transitions,
 };
-use station_runtime::stats::LatencyHistogram;
-use station_runtime::teleop::{TeleopState, Transition};
+use teleop::gate::{RejectReason, StalenessFilter};
+use teleop::link::LinkHealthSnapshot;
+use teleop::machine::{TeleopState, Transition};
+use teleop::stats::LatencyHistogram;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 

@@ -39,7 +39,7 @@ pub use settings::{
     set_fifo_priority,
 };
 
-use crate::stats::{LatencyHistogram, Percentiles};
+use teleop::stats::{LatencyHistogram, Percentiles};
 
 /// Errors of the real-time layer.
 #[derive(Debug, thiserror::Error)]

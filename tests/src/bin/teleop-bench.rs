@@ -48,7 +48,7 @@ use station_runtime::net::{NetArgs, Transport};
 use station_runtime::recorder::unix_time_ns;
 use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
 use station_runtime::station::{init_tracing, station_tokio_runtime, stop_on_signals, write_json};
-use station_runtime::stats::{LatencyHistogram, Percentiles};
+use teleop::stats::{LatencyHistogram, Percentiles};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 

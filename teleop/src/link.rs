@@ -57,11 +57,11 @@
 //! behind an outage are rejected before they get here (the stations' staleness filter), so a
 //! resumed link never replays old commands.
 //!
-//! Pure code like [`crate::teleop`]: time comes in as seconds, nothing allocates.
+//! Pure code like [`crate::machine`]: time comes in as seconds, nothing allocates.
 
 use serde::{Deserialize, Serialize};
 
-use crate::teleop::{LinkStatus, TeleopConfigError};
+use crate::machine::{LinkStatus, TeleopConfigError};
 
 /// How much the budget may adapt (a station config's `[link_rule]` table).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -305,15 +305,15 @@ pub struct LinkRuleStats {
 /// once per tick.
 ///
 /// ```
-/// use station_runtime::link::{LinkEvent, LinkMonitor, LinkRule, LinkRuleSettings};
-/// use station_runtime::teleop::LinkStatus;
+/// use teleop::link::{LinkEvent, LinkMonitor, LinkRule, LinkRuleSettings};
+/// use teleop::machine::LinkStatus;
 ///
 /// let rule = LinkRule::new(20.0, LinkRuleSettings::default(), 1000).unwrap();
 /// let mut link = LinkMonitor::new(rule);
 /// link.feed(1.000, 1, 1_000_000_000);
 /// assert!(link.check(1.000).fresh);
 /// // Checked every ms (a 1 kHz loop on time) with no new message:
-/// let status = |c: station_runtime::link::LinkCheck| (c.status, c.fresh);
+/// let status = |c: teleop::link::LinkCheck| (c.status, c.fresh);
 /// assert_eq!(status(link.check(1.001)), (LinkStatus::Ok, true));
 /// link.check(1.002);
 /// for k in 3..18 {
@@ -410,7 +410,7 @@ impl LinkMonitor {
 
     /// Notes the largest delivery excess of the messages received since the previous tick
     /// (how much longer than the fastest recent delivery they took, from the receive
-    /// callback's [`crate::station::StalenessFilter::excess_ns`]), at `now_s`. A receive thread
+    /// callback's [`crate::gate::StalenessFilter::excess_ns`]), at `now_s`. A receive thread
     /// starved on a loaded host delays messages without the sender or this station's loop
     /// stalling: this is the third kind of stall the budget covers. Messages rejected as stale
     /// are not delivered and never counted here.
@@ -729,8 +729,8 @@ impl HoldBook {
     }
 
     /// Notes a transition of the station's state machine.
-    pub fn note_transition(&mut self, tr: &crate::teleop::Transition) {
-        use crate::teleop::{TeleopState, TransitionReason};
+    pub fn note_transition(&mut self, tr: &crate::machine::Transition) {
+        use crate::machine::{TeleopState, TransitionReason};
         if tr.to == TeleopState::Hold {
             self.entries += 1;
             self.causes = (tr.reason == TransitionReason::LinkStale).then_some((false, false));

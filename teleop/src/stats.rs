@@ -41,7 +41,7 @@ pub struct Percentiles {
 ///
 /// ```
 /// use std::time::Duration;
-/// use station_runtime::stats::LatencyHistogram;
+/// use teleop::stats::LatencyHistogram;
 ///
 /// let mut h = LatencyHistogram::new();
 /// for us in 1..=100 {
@@ -195,7 +195,7 @@ pub struct MeanMax {
 /// counted separately and left out of the mean and max.
 ///
 /// ```
-/// use station_runtime::stats::RunningMeanMax;
+/// use teleop::stats::RunningMeanMax;
 ///
 /// let mut e = RunningMeanMax::new();
 /// e.record(1.0);

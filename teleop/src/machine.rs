@@ -390,7 +390,7 @@ impl TransitionLog {
 /// apply to the current state are ignored (e.g. engage while in FAULT: reset first).
 ///
 /// ```
-/// use station_runtime::teleop::*;
+/// use teleop::machine::*;
 ///
 /// let mut m = TeleopMachine::new(TeleopConfig::default());
 /// let engage = TeleopInput { engage: true, alignment_error_m: 0.1, ..TeleopInput::default() };
@@ -586,7 +586,7 @@ impl TeleopMachine {
 /// Generic over the dimension `N` (3 for a position, 2 for a planar task).
 ///
 /// ```
-/// use station_runtime::teleop::Clutch;
+/// use teleop::machine::Clutch;
 ///
 /// let mut c = Clutch::<2>::new();
 /// assert_eq!(c.update(false, [1.0, 0.0]).unwrap(), [1.0, 0.0]);

@@ -1,0 +1,20 @@
+//! The pure teleoperation logic of the two stations, free of any network, runtime or file:
+//!
+//! - [`machine`]: the teleoperation state machine (disabled, aligning, enabled, hold, fault)
+//!   and the clutch;
+//! - [`link`]: the link rule that tells a brief gap (coast) from a lost link (HOLD), with a
+//!   budget that follows the hosts' measured stalls;
+//! - [`gate`]: what a received message must pass before the control thread may use it;
+//! - [`stats`]: latency histograms, running means and the `{p50, p99, max}` summaries.
+//!
+//! Time comes in as numbers (seconds or nanoseconds), never read from a clock; nothing here
+//! allocates once constructed, which `tests/no_alloc.rs` checks for every control-thread path.
+//!
+//! What this crate must not do: depend on zenoh, tokio, mcap or anything that does I/O, or
+//! block. The stations (`master-station`, `slave-station`) wire it to the network through
+//! `station-runtime`; tests and the offline simulator drive it directly.
+
+pub mod gate;
+pub mod link;
+pub mod machine;
+pub mod stats;
