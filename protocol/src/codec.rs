@@ -46,7 +46,7 @@ pub enum MessageKind {
     Heartbeat = 3,
     /// [`OperatorCommand`], operator -> master.
     OperatorCommand = 4,
-    /// [`DeviceJointState`], device -> master.
+    /// [`DeviceJointState`], device -> master, robot driver -> slave.
     DeviceJointState = 5,
     /// [`DeviceTorque`], master -> device.
     DeviceTorque = 6,
@@ -131,7 +131,8 @@ pub enum Message {
     Heartbeat(Heartbeat),
     /// Operator command.
     OperatorCommand(OperatorCommand),
-    /// External device joint state.
+    /// Joint state from an external hardware driver (master device or slave
+    /// robot).
     DeviceJointState(DeviceJointState),
     /// External device torque command.
     DeviceTorque(DeviceTorque),

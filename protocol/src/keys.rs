@@ -13,6 +13,7 @@
 //! | `teleop/<rig>/operator/command`          | [`OperatorCommand`](crate::OperatorCommand) | operator UI / tests | master station (and slave) | [`operator_command`] |
 //! | `teleop/<rig>/master/device/joint_state` | [`DeviceJointState`](crate::DeviceJointState) | hardware driver | master station | [`device_joint_state`] |
 //! | `teleop/<rig>/master/device/torque`      | [`DeviceTorque`](crate::DeviceTorque) | master station  | hardware driver  | [`device_torque`]             |
+//! | `teleop/<rig>/slave/robot/joint_state`   | [`DeviceJointState`](crate::DeviceJointState) | robot driver | slave station | [`robot_joint_state`] |
 //! | `teleop/<rig>/alive/master`              | liveliness token (no payload)    | master station       | slave station    | [`alive_master`]              |
 //! | `teleop/<rig>/alive/slave`               | liveliness token (no payload)    | slave station        | master station   | [`alive_slave`]               |
 //! | `teleop/<rig>/health/master`             | [`LinkHealth`](crate::LinkHealth) | master station      | operator UI (`teleop-ctl watch`) | [`link_health`] |
@@ -201,6 +202,8 @@ pub enum Topic {
     DeviceJointState,
     /// `teleop/<rig>/master/device/torque`.
     DeviceTorque,
+    /// `teleop/<rig>/slave/robot/joint_state`.
+    RobotJointState,
     /// Liveliness token `teleop/<rig>/alive/master`.
     AliveMaster,
     /// Liveliness token `teleop/<rig>/alive/slave`.
@@ -221,6 +224,7 @@ impl Topic {
         Topic::OperatorCommand,
         Topic::DeviceJointState,
         Topic::DeviceTorque,
+        Topic::RobotJointState,
         Topic::AliveMaster,
         Topic::AliveSlave,
         Topic::MasterLinkHealth,
@@ -242,6 +246,7 @@ impl Topic {
             Topic::OperatorCommand => "operator/command",
             Topic::DeviceJointState => "master/device/joint_state",
             Topic::DeviceTorque => "master/device/torque",
+            Topic::RobotJointState => "slave/robot/joint_state",
             Topic::AliveMaster => "alive/master",
             Topic::AliveSlave => "alive/slave",
             Topic::MasterLinkHealth => "health/master",
@@ -274,7 +279,7 @@ impl Topic {
             Topic::SlaveState => Some(MessageKind::SlaveState),
             Topic::MasterHeartbeat | Topic::SlaveHeartbeat => Some(MessageKind::Heartbeat),
             Topic::OperatorCommand => Some(MessageKind::OperatorCommand),
-            Topic::DeviceJointState => Some(MessageKind::DeviceJointState),
+            Topic::DeviceJointState | Topic::RobotJointState => Some(MessageKind::DeviceJointState),
             Topic::DeviceTorque => Some(MessageKind::DeviceTorque),
             Topic::MasterLinkHealth | Topic::SlaveLinkHealth => Some(MessageKind::LinkHealth),
             Topic::AliveMaster | Topic::AliveSlave => None,
@@ -387,6 +392,24 @@ pub fn device_joint_state(rig: &Rig) -> String {
 #[must_use]
 pub fn device_torque(rig: &Rig) -> String {
     Topic::DeviceTorque.key(rig)
+}
+
+/// `teleop/<rig>/slave/robot/joint_state`:
+/// [`DeviceJointState`](crate::DeviceJointState), robot driver -> slave station.
+///
+/// The measured joint state of the slave arm, when an external robot driver
+/// drives a real (or separately simulated) one.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(
+///     protocol::keys::robot_joint_state(&rig),
+///     "teleop/default/slave/robot/joint_state"
+/// );
+/// ```
+#[must_use]
+pub fn robot_joint_state(rig: &Rig) -> String {
+    Topic::RobotJointState.key(rig)
 }
 
 /// `teleop/<rig>/alive/master`: the master station's liveliness token.
@@ -530,6 +553,37 @@ mod tests {
             assert_eq!(matches(ALIVE_ALL_RIGS, &key), alive.contains(t), "{key}");
             assert!(!matches(&link_health_any(&other), &key), "{key}");
             assert!(!matches(&alive_any(&other), &key), "{key}");
+        }
+    }
+
+    #[test]
+    fn hardware_keys_are_as_documented() {
+        let rig = Rig::new("r").expect("valid");
+        let rows = [
+            (
+                device_joint_state(&rig),
+                Topic::DeviceJointState,
+                "teleop/r/master/device/joint_state",
+                MessageKind::DeviceJointState,
+            ),
+            (
+                device_torque(&rig),
+                Topic::DeviceTorque,
+                "teleop/r/master/device/torque",
+                MessageKind::DeviceTorque,
+            ),
+            (
+                robot_joint_state(&rig),
+                Topic::RobotJointState,
+                "teleop/r/slave/robot/joint_state",
+                MessageKind::DeviceJointState,
+            ),
+        ];
+        for (key, topic, expected, kind) in rows {
+            assert_eq!(key, expected);
+            assert_eq!(topic.key(&rig), expected);
+            assert_eq!(topic.message_kind(), Some(kind));
+            assert!(!topic.is_liveliness());
         }
     }
 

@@ -1,6 +1,7 @@
-//! Wire protocol between the master and slave stations (and an external
-//! master device): message types, the one [`encode`] / [`decode`] pair, and
-//! the Zenoh key-expression layout ([`keys`]).
+//! Wire protocol between the master and slave stations (and the external
+//! hardware drivers: a master device, a slave robot): message types, the one
+//! [`encode`] / [`decode`] pair, and the Zenoh key-expression layout
+//! ([`keys`]).
 //!
 //! Pure library: no networking, no I/O. Decoded messages are `Copy` and hold
 //! no heap data (joint vectors are [`JointVec`], fixed capacity), so they
@@ -40,7 +41,7 @@
 //! | 2   | [`MessageKind::SlaveState`] | [`SlaveState`] | slave -> master |
 //! | 3   | [`MessageKind::Heartbeat`] | [`Heartbeat`] | both ways |
 //! | 4   | [`MessageKind::OperatorCommand`] | [`OperatorCommand`] | operator -> master |
-//! | 5   | [`MessageKind::DeviceJointState`] | [`DeviceJointState`] | device -> master |
+//! | 5   | [`MessageKind::DeviceJointState`] | [`DeviceJointState`] | device -> master, robot driver -> slave |
 //! | 6   | [`MessageKind::DeviceTorque`] | [`DeviceTorque`] | master -> device |
 //! | 7   | [`MessageKind::LinkHealth`] | [`LinkHealth`] | both ways (each station its own) |
 //!

@@ -260,8 +260,12 @@ pub enum OperatorCommand {
     SetNullSpaceMode(NullSpaceMode),
 }
 
-/// External master device -> master station: measured joint state of a real
-/// (or separately simulated) master robot.
+/// External hardware driver -> station: measured joint state of a real (or
+/// separately simulated) robot.
+///
+/// A generic joint state of a piece of hardware: the master device's on
+/// `master/device/joint_state` (to the master station), the slave arm's on
+/// `slave/robot/joint_state` (to the slave station); see [`keys`](crate::keys).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceJointState {
