@@ -8,8 +8,8 @@ use serde::Deserialize;
 use crate::joints::RawJointVec;
 use crate::spd::RawSpd2;
 use crate::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, LinkHealth, OperatorCommand,
-    Setpoint, SlaveState, Spd2, TeleopState,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
+    OperatorCommand, Setpoint, SlaveState, Spd2, TeleopState,
 };
 
 /// The protocol version this crate writes and the only one it accepts.
@@ -52,6 +52,8 @@ pub enum MessageKind {
     DeviceTorque = 6,
     /// [`LinkHealth`], both ways (each station its own).
     LinkHealth = 7,
+    /// [`JointCommand`], slave -> robot driver.
+    JointCommand = 8,
 }
 
 impl MessageKind {
@@ -64,6 +66,7 @@ impl MessageKind {
         MessageKind::DeviceJointState,
         MessageKind::DeviceTorque,
         MessageKind::LinkHealth,
+        MessageKind::JointCommand,
     ];
 
     /// The wire tag.
@@ -91,6 +94,7 @@ impl MessageKind {
             5 => Self::DeviceJointState,
             6 => Self::DeviceTorque,
             7 => Self::LinkHealth,
+            8 => Self::JointCommand,
             _ => return None,
         })
     }
@@ -110,6 +114,7 @@ impl MessageKind {
             Self::DeviceJointState => "device_joint_state",
             Self::DeviceTorque => "device_torque",
             Self::LinkHealth => "link_health",
+            Self::JointCommand => "joint_command",
         }
     }
 }
@@ -138,6 +143,8 @@ pub enum Message {
     DeviceTorque(DeviceTorque),
     /// A station's link health, both ways.
     LinkHealth(LinkHealth),
+    /// Slave station's joint command to an external robot driver.
+    JointCommand(JointCommand),
 }
 
 impl Message {
@@ -157,6 +164,7 @@ impl Message {
             Self::DeviceJointState(_) => MessageKind::DeviceJointState,
             Self::DeviceTorque(_) => MessageKind::DeviceTorque,
             Self::LinkHealth(_) => MessageKind::LinkHealth,
+            Self::JointCommand(_) => MessageKind::JointCommand,
         }
     }
 
@@ -179,6 +187,7 @@ impl Message {
             Self::DeviceJointState(m) => Some(m.seq),
             Self::DeviceTorque(m) => Some(m.seq),
             Self::LinkHealth(m) => Some(m.seq),
+            Self::JointCommand(m) => Some(m.seq),
         }
     }
 
@@ -200,6 +209,7 @@ impl Message {
             Self::DeviceJointState(m) => Some(m.sent_ns),
             Self::DeviceTorque(m) => Some(m.sent_ns),
             Self::LinkHealth(m) => Some(m.sent_ns),
+            Self::JointCommand(m) => Some(m.sent_ns),
         }
     }
 }
@@ -254,7 +264,8 @@ payload!(
     OperatorCommand,
     DeviceJointState,
     DeviceTorque,
-    LinkHealth
+    LinkHealth,
+    JointCommand
 );
 
 /// Why a message could not be encoded.
@@ -286,8 +297,8 @@ pub enum EncodeError {
         kind: MessageKind,
     },
     /// A field holds a value out of its range (e.g. a [`LinkHealth`] budget
-    /// below the configured one); the peer would reject it, so it is never
-    /// sent.
+    /// below the configured one, or a [`JointCommand`] with fewer or more
+    /// rates than positions); the peer would reject it, so it is never sent.
     #[error("{kind} field `{field}` is out of range")]
     InvalidValue {
         /// Kind of the message being encoded.
@@ -375,7 +386,8 @@ pub enum DecodeError {
         found: MessageKind,
     },
     /// A well-formed field holds a value out of its range (e.g. a
-    /// [`LinkHealth`] budget below the configured one).
+    /// [`LinkHealth`] budget below the configured one, or a [`JointCommand`]
+    /// with fewer or more rates than positions).
     #[error("{kind} field `{field}` is out of range")]
     InvalidValue {
         /// Kind announced by the header.
@@ -424,6 +436,7 @@ pub fn encode(message: &Message, buf: &mut [u8]) -> Result<usize, EncodeError> {
         Message::DeviceJointState(m) => postcard::to_slice(m, body),
         Message::DeviceTorque(m) => postcard::to_slice(m, body),
         Message::LinkHealth(m) => postcard::to_slice(m, body),
+        Message::JointCommand(m) => postcard::to_slice(m, body),
     };
     match written {
         Ok(used) => Ok(HEADER_LEN + used.len()),
@@ -488,6 +501,9 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
             Message::DeviceTorque(body_of::<RawDeviceTorque>(kind, body)?.validate()?)
         }
         MessageKind::LinkHealth => Message::LinkHealth(body_of(kind, body)?),
+        MessageKind::JointCommand => {
+            Message::JointCommand(body_of::<RawJointCommand>(kind, body)?.validate()?)
+        }
     };
     check_finite(&message).map_err(|field| DecodeError::NonFinite { kind, field })?;
     check_ranges(&message).map_err(|field| DecodeError::InvalidValue { kind, field })?;
@@ -559,6 +575,10 @@ fn check_finite(message: &Message) -> Result<(), &'static str> {
             all("qd_radps", &m.qd_radps)
         }
         Message::DeviceTorque(m) => all("tau_nm", &m.tau_nm),
+        Message::JointCommand(m) => {
+            all("q_rad", &m.q_rad)?;
+            all("qd_radps", &m.qd_radps)
+        }
     }
 }
 
@@ -576,6 +596,13 @@ fn check_ranges(message: &Message) -> Result<(), &'static str> {
                 Err("hold_entries_without_link_fault")
             } else {
                 Ok(())
+            }
+        }
+        Message::JointCommand(m) => {
+            if m.qd_radps.len() == m.q_rad.len() {
+                Ok(())
+            } else {
+                Err("qd_radps")
             }
         }
         Message::Setpoint(_)
@@ -678,6 +705,28 @@ impl RawDeviceTorque {
             seq: self.seq,
             sent_ns: self.sent_ns,
             tau_nm: joints(MessageKind::DeviceTorque, "tau_nm", self.tau_nm)?,
+            enabled: self.enabled,
+        })
+    }
+}
+
+#[derive(Deserialize)]
+struct RawJointCommand {
+    seq: u64,
+    sent_ns: u64,
+    q_rad: RawJointVec,
+    qd_radps: RawJointVec,
+    enabled: bool,
+}
+
+impl RawJointCommand {
+    fn validate(self) -> Result<JointCommand, DecodeError> {
+        let kind = MessageKind::JointCommand;
+        Ok(JointCommand {
+            seq: self.seq,
+            sent_ns: self.sent_ns,
+            q_rad: joints(kind, "q_rad", self.q_rad)?,
+            qd_radps: joints(kind, "qd_radps", self.qd_radps)?,
             enabled: self.enabled,
         })
     }

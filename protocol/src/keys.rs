@@ -14,6 +14,7 @@
 //! | `teleop/<rig>/master/device/joint_state` | [`DeviceJointState`](crate::DeviceJointState) | hardware driver | master station | [`device_joint_state`] |
 //! | `teleop/<rig>/master/device/torque`      | [`DeviceTorque`](crate::DeviceTorque) | master station  | hardware driver  | [`device_torque`]             |
 //! | `teleop/<rig>/slave/robot/joint_state`   | [`DeviceJointState`](crate::DeviceJointState) | robot driver | slave station | [`robot_joint_state`] |
+//! | `teleop/<rig>/slave/robot/command`       | [`JointCommand`](crate::JointCommand) | slave station   | robot driver     | [`robot_command`]             |
 //! | `teleop/<rig>/alive/master`              | liveliness token (no payload)    | master station       | slave station    | [`alive_master`]              |
 //! | `teleop/<rig>/alive/slave`               | liveliness token (no payload)    | slave station        | master station   | [`alive_slave`]               |
 //! | `teleop/<rig>/health/master`             | [`LinkHealth`](crate::LinkHealth) | master station      | operator UI (`teleop-ctl watch`) | [`link_health`] |
@@ -204,6 +205,8 @@ pub enum Topic {
     DeviceTorque,
     /// `teleop/<rig>/slave/robot/joint_state`.
     RobotJointState,
+    /// `teleop/<rig>/slave/robot/command`.
+    RobotCommand,
     /// Liveliness token `teleop/<rig>/alive/master`.
     AliveMaster,
     /// Liveliness token `teleop/<rig>/alive/slave`.
@@ -225,6 +228,7 @@ impl Topic {
         Topic::DeviceJointState,
         Topic::DeviceTorque,
         Topic::RobotJointState,
+        Topic::RobotCommand,
         Topic::AliveMaster,
         Topic::AliveSlave,
         Topic::MasterLinkHealth,
@@ -247,6 +251,7 @@ impl Topic {
             Topic::DeviceJointState => "master/device/joint_state",
             Topic::DeviceTorque => "master/device/torque",
             Topic::RobotJointState => "slave/robot/joint_state",
+            Topic::RobotCommand => "slave/robot/command",
             Topic::AliveMaster => "alive/master",
             Topic::AliveSlave => "alive/slave",
             Topic::MasterLinkHealth => "health/master",
@@ -281,6 +286,7 @@ impl Topic {
             Topic::OperatorCommand => Some(MessageKind::OperatorCommand),
             Topic::DeviceJointState | Topic::RobotJointState => Some(MessageKind::DeviceJointState),
             Topic::DeviceTorque => Some(MessageKind::DeviceTorque),
+            Topic::RobotCommand => Some(MessageKind::JointCommand),
             Topic::MasterLinkHealth | Topic::SlaveLinkHealth => Some(MessageKind::LinkHealth),
             Topic::AliveMaster | Topic::AliveSlave => None,
         }
@@ -410,6 +416,21 @@ pub fn device_torque(rig: &Rig) -> String {
 #[must_use]
 pub fn robot_joint_state(rig: &Rig) -> String {
     Topic::RobotJointState.key(rig)
+}
+
+/// `teleop/<rig>/slave/robot/command`:
+/// [`JointCommand`](crate::JointCommand), slave station -> robot driver.
+///
+/// The joint motion the slave arm must track, when an external robot driver
+/// drives a real (or separately simulated) one.
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::robot_command(&rig), "teleop/default/slave/robot/command");
+/// ```
+#[must_use]
+pub fn robot_command(rig: &Rig) -> String {
+    Topic::RobotCommand.key(rig)
 }
 
 /// `teleop/<rig>/alive/master`: the master station's liveliness token.
@@ -577,6 +598,12 @@ mod tests {
                 Topic::RobotJointState,
                 "teleop/r/slave/robot/joint_state",
                 MessageKind::DeviceJointState,
+            ),
+            (
+                robot_command(&rig),
+                Topic::RobotCommand,
+                "teleop/r/slave/robot/command",
+                MessageKind::JointCommand,
             ),
         ];
         for (key, topic, expected, kind) in rows {

@@ -44,6 +44,7 @@
 //! | 5   | [`MessageKind::DeviceJointState`] | [`DeviceJointState`] | device -> master, robot driver -> slave |
 //! | 6   | [`MessageKind::DeviceTorque`] | [`DeviceTorque`] | master -> device |
 //! | 7   | [`MessageKind::LinkHealth`] | [`LinkHealth`] | both ways (each station its own) |
+//! | 8   | [`MessageKind::JointCommand`] | [`JointCommand`] | slave -> robot driver |
 //!
 //! The body lists the struct's fields in declaration order, with no field
 //! names or padding (version 1 uses the postcard format, but no call site
@@ -63,9 +64,10 @@
 //!
 //! [`decode`] is strict: it rejects another version, an unknown tag, a
 //! truncated or over-long input, a malformed body, a joint vector over
-//! capacity, any NaN or infinity, a matrix that is not SPD, and an integer
-//! out of its range (a [`LinkHealth`] budget below the configured one), each
-//! with its own [`DecodeError`] variant. It never panics, whatever the bytes.
+//! capacity, any NaN or infinity, a matrix that is not SPD, and a value out
+//! of its range (a [`LinkHealth`] budget below the configured one, a
+//! [`JointCommand`] with more or fewer rates than positions), each with its
+//! own [`DecodeError`] variant. It never panics, whatever the bytes.
 //! `tests/wire_format.rs` pins the exact bytes of sample messages.
 //!
 //! # Versioning policy
@@ -96,7 +98,7 @@ pub use crate::codec::{
 };
 pub use crate::joints::{CapacityError, JointVec};
 pub use crate::messages::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, LinkHealth, NullSpaceMode,
-    OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth,
+    NullSpaceMode, OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
 };
 pub use crate::spd::{Spd2, SpdError};

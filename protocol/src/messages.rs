@@ -369,3 +369,41 @@ pub struct LinkHealth {
     /// station started.
     pub gaps_coasted: u64,
 }
+
+/// Slave station -> external robot driver: the joint motion to track, for a
+/// position-controlled slave arm.
+///
+/// `q_rad` and `qd_radps` have one entry per joint, the same number.
+/// [`decode`](crate::decode) rejects (and [`encode`](crate::encode) refuses)
+/// vectors of different lengths, as
+/// [`DecodeError::InvalidValue`](crate::DecodeError::InvalidValue) on
+/// `qd_radps`. Both are checked, and must be finite, even when `enabled` is
+/// `false`.
+///
+/// ```
+/// use protocol::{decode_as, encode_to_vec, JointCommand, JointVec, Message};
+/// let c = JointCommand {
+///     seq: 1,
+///     sent_ns: 1_700_000_000_000_000_000,
+///     q_rad: JointVec::try_from([0.5, -0.25]).expect("fits"),
+///     qd_radps: JointVec::try_from([0.0, 0.1]).expect("fits"),
+///     enabled: true,
+/// };
+/// let bytes = encode_to_vec(&Message::from(c)).expect("valid");
+/// assert_eq!(decode_as::<JointCommand>(&bytes), Ok(c));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointCommand {
+    /// Sequence number, incremented per command (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// Desired joint positions, rad.
+    pub q_rad: JointVec,
+    /// Desired joint rates (feed-forward), rad/s; as many as `q_rad`.
+    pub qd_radps: JointVec,
+    /// `false`: the driver must hold the arm where it is (brakes or zero
+    /// velocity) and ignore `q_rad` and `qd_radps`.
+    pub enabled: bool,
+}

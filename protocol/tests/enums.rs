@@ -53,6 +53,7 @@ fn small_enums_are_pinned() {
             (5, "device_joint_state"),
             (6, "device_torque"),
             (7, "link_health"),
+            (8, "joint_command"),
         ]
     );
 }

@@ -283,7 +283,7 @@ proptest! {
 
     #[test]
     fn arbitrary_bodies_behind_a_valid_header_never_panic(
-        tag in 0u8..8,
+        tag in 0u8..10,
         body in prop::collection::vec(any::<u8>(), 0..300),
     ) {
         let mut bytes = vec![protocol::PROTOCOL_VERSION, tag];
