@@ -4,9 +4,9 @@ mod common;
 
 use common::jv;
 use protocol::{
-    DecodeError, EncodeError, HEADER_LEN, JointVec, LinkHealth, MAX_MESSAGE_LEN, Message,
-    MessageKind, OperatorCommand, PROTOCOL_VERSION, Setpoint, SlaveState, Spd2, StationRole,
-    decode, decode_as, encode, encode_to_vec,
+    DecodeError, DeviceTorque, EncodeError, HEADER_LEN, JointCommand, JointVec, LinkHealth,
+    MAX_MESSAGE_LEN, Message, MessageKind, OperatorCommand, PROTOCOL_VERSION, Setpoint, SlaveState,
+    Spd2, StationRole, decode, decode_as, encode, encode_to_vec,
 };
 
 /// A float with a distinctive bit pattern, to find a field in the encoding.
@@ -67,6 +67,16 @@ fn sentinel_messages() -> Vec<(&'static str, Message)> {
         let mut m = common::device_torque();
         m.tau_nm = full;
         out.push(("tau_nm", m.into()));
+        // The other vector as long, so that the command is valid.
+        let zeros = jv(&[0.0; JointVec::CAPACITY]);
+        let mut m = common::joint_command();
+        m.q_rad = full;
+        m.qd_radps = zeros;
+        out.push(("q_rad", m.into()));
+        let mut m = common::joint_command();
+        m.q_rad = zeros;
+        m.qd_radps = full;
+        out.push(("qd_radps", m.into()));
     }
     for spd in [
         Spd2::new(SENTINEL, 0.0, 1.0),
@@ -141,6 +151,17 @@ fn encode_refuses_non_finite_fields() {
             ..
         })
     ));
+    // Even a command the driver is told to ignore (`enabled = false`).
+    let mut c = common::joint_command();
+    c.enabled = false;
+    c.q_rad.as_mut_slice()[2] = f64::NAN;
+    assert_eq!(
+        encode_to_vec(&c.into()),
+        Err(EncodeError::NonFinite {
+            kind: MessageKind::JointCommand,
+            field: "q_rad"
+        })
+    );
 }
 
 #[test]
@@ -272,6 +293,15 @@ fn over_capacity_joint_vectors_are_rejected() {
     let mut t = common::device_torque();
     t.tau_nm = marked;
     cases.push(("tau_nm", t.into()));
+    let eight = jv(&[0.25; 8]);
+    let mut c = common::joint_command();
+    c.q_rad = marked;
+    c.qd_radps = eight;
+    cases.push(("q_rad", c.into()));
+    let mut c = common::joint_command();
+    c.q_rad = eight;
+    c.qd_radps = marked;
+    cases.push(("qd_radps", c.into()));
 
     for (field, m) in cases {
         let bytes = bytes_of(&m);
@@ -530,6 +560,108 @@ fn malformed_link_health_bodies_are_rejected() {
     assert_eq!(decode(&bytes), Err(malformed), "u32 overflow");
 }
 
+/// The bytes of a joint command written by hand from the wire layout,
+/// whether or not its vectors have the same length (`encode` refuses those
+/// that do not).
+fn joint_command_by_hand(seq: u64, sent_ns: u64, q: &[f64], qd: &[f64], enabled: bool) -> Vec<u8> {
+    let mut out = vec![PROTOCOL_VERSION, MessageKind::JointCommand.tag()];
+    varint(&mut out, seq);
+    varint(&mut out, sent_ns);
+    for v in [q, qd] {
+        varint(&mut out, u64::try_from(v.len()).expect("small"));
+        for x in v {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    out.push(u8::from(enabled));
+    out
+}
+
+#[test]
+fn joint_command_by_hand_matches_the_encoder() {
+    let edge = JointCommand {
+        seq: u64::MAX,
+        sent_ns: 128,
+        q_rad: jv(&[-f64::MAX; JointVec::CAPACITY]),
+        qd_radps: jv(&[f64::MIN_POSITIVE; JointVec::CAPACITY]),
+        enabled: true,
+    };
+    for c in [common::joint_command(), common::joint_command_hold(), edge] {
+        assert_eq!(
+            joint_command_by_hand(c.seq, c.sent_ns, &c.q_rad, &c.qd_radps, c.enabled),
+            bytes_of(&c.into()),
+            "{c:?}"
+        );
+    }
+}
+
+#[test]
+fn joint_command_vectors_of_different_lengths_are_rejected() {
+    let kind = MessageKind::JointCommand;
+    let field = "qd_radps";
+    let cases: &[(&[f64], &[f64])] = &[
+        // Fewer rates than positions, more, none, no positions, one short of full.
+        (&[0.5, -0.25, 1.5], &[0.0, 0.125]),
+        (&[0.5], &[0.0, 0.125]),
+        (&[0.5, -0.25], &[]),
+        (&[], &[0.0]),
+        (&[0.0; JointVec::CAPACITY], &[0.0; JointVec::CAPACITY - 1]),
+    ];
+    for &(q, qd) in cases {
+        for enabled in [true, false] {
+            assert_eq!(
+                decode(&joint_command_by_hand(7, 0, q, qd, enabled)),
+                Err(DecodeError::InvalidValue { kind, field }),
+                "q {q:?}, qd {qd:?}, enabled {enabled}"
+            );
+            let c = JointCommand {
+                seq: 7,
+                sent_ns: 0,
+                q_rad: jv(q),
+                qd_radps: jv(qd),
+                enabled,
+            };
+            assert_eq!(
+                encode_to_vec(&c.into()),
+                Err(EncodeError::InvalidValue { kind, field })
+            );
+            let mut buf = [0u8; MAX_MESSAGE_LEN];
+            assert_eq!(
+                encode(&c.into(), &mut buf),
+                Err(EncodeError::InvalidValue { kind, field })
+            );
+        }
+    }
+    // Same lengths, none included, are valid.
+    for q in [&[][..], &[0.5], &[0.0; JointVec::CAPACITY]] {
+        let bytes = joint_command_by_hand(7, 0, q, q, true);
+        assert!(decode_as::<JointCommand>(&bytes).is_ok(), "{q:?}");
+    }
+    // A non-finite value is reported before a length mismatch.
+    assert_eq!(
+        decode(&joint_command_by_hand(7, 0, &[f64::NAN], &[], true)),
+        Err(DecodeError::NonFinite {
+            kind,
+            field: "q_rad"
+        })
+    );
+}
+
+#[test]
+fn malformed_joint_command_bodies_are_rejected() {
+    let malformed = DecodeError::Malformed {
+        kind: MessageKind::JointCommand,
+    };
+    // `enabled` = 2 (bools are 0 or 1); it is the last byte.
+    for c in [common::joint_command(), common::joint_command_hold()] {
+        let mut bytes = bytes_of(&c.into());
+        let n = bytes.len();
+        assert_eq!(bytes[n - 1], u8::from(c.enabled));
+        bytes[n - 1] = 2;
+        assert_eq!(decode(&bytes), Err(malformed), "{c:?}");
+    }
+}
+
 #[test]
 fn decode_as_checks_the_kind() {
     let bytes = bytes_of(&common::setpoint().into());
@@ -545,6 +677,18 @@ fn decode_as_checks_the_kind() {
     assert_eq!(
         decode_as::<OperatorCommand>(&bytes[..3]),
         Err(DecodeError::Truncated { len: 3 })
+    );
+    let bytes = bytes_of(&common::joint_command().into());
+    assert_eq!(
+        decode_as::<JointCommand>(&bytes),
+        Ok(common::joint_command())
+    );
+    assert_eq!(
+        decode_as::<DeviceTorque>(&bytes),
+        Err(DecodeError::UnexpectedKind {
+            expected: MessageKind::DeviceTorque,
+            found: MessageKind::JointCommand
+        })
     );
 }
 
@@ -587,6 +731,11 @@ fn largest_messages_fit_max_message_len() {
     t.seq = u64::MAX;
     t.sent_ns = u64::MAX;
     t.tau_nm = full;
+    let mut c = common::joint_command();
+    c.seq = u64::MAX;
+    c.sent_ns = u64::MAX;
+    c.q_rad = full;
+    c.qd_radps = full;
     let h = LinkHealth {
         role: StationRole::Slave,
         seq: u64::MAX,
@@ -601,7 +750,7 @@ fn largest_messages_fit_max_message_len() {
         hold_entries_without_link_fault: u32::MAX,
         gaps_coasted: u64::MAX,
     };
-    for m in [st.into(), d.into(), t.into(), h.into()] {
+    for m in [st.into(), d.into(), t.into(), h.into(), c.into()] {
         let mut buf = [0u8; MAX_MESSAGE_LEN];
         let n = encode(&m, &mut buf).expect("fits MAX_MESSAGE_LEN");
         assert!(n > HEADER_LEN);

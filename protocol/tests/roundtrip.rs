@@ -5,9 +5,9 @@ mod common;
 
 use proptest::prelude::*;
 use protocol::{
-    DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat, JointVec,
-    LinkHealth, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceMode, OperatorCommand, Setpoint,
-    SlaveState, Spd2, StationRole, TeleopState, decode, encode, encode_to_vec,
+    DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat, JointCommand,
+    JointVec, LinkHealth, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceMode, OperatorCommand,
+    Setpoint, SlaveState, Spd2, StationRole, TeleopState, decode, encode, encode_to_vec,
 };
 
 fn finite() -> impl Strategy<Value = f64> {
@@ -137,6 +137,34 @@ fn device_torque() -> impl Strategy<Value = DeviceTorque> {
     )
 }
 
+/// Two finite joint vectors of the same length (0 to the capacity).
+fn joint_pair() -> impl Strategy<Value = (JointVec, JointVec)> {
+    (0..=JointVec::CAPACITY).prop_flat_map(|n| {
+        (
+            prop::collection::vec(finite(), n),
+            prop::collection::vec(finite(), n),
+        )
+            .prop_map(|(q, qd)| {
+                (
+                    JointVec::from_slice(&q).expect("length within capacity"),
+                    JointVec::from_slice(&qd).expect("length within capacity"),
+                )
+            })
+    })
+}
+
+fn joint_command() -> impl Strategy<Value = JointCommand> {
+    (any::<u64>(), any::<u64>(), joint_pair(), any::<bool>()).prop_map(
+        |(seq, sent_ns, (q_rad, qd_radps), enabled)| JointCommand {
+            seq,
+            sent_ns,
+            q_rad,
+            qd_radps,
+            enabled,
+        },
+    )
+}
+
 /// A valid link health: `configured <= effective <= max` (equal values
 /// included, as sorted triples), and no more HOLD entries without a link
 /// fault than HOLD entries.
@@ -204,6 +232,7 @@ fn message() -> impl Strategy<Value = Message> {
         device_joint_state().prop_map(Message::from),
         device_torque().prop_map(Message::from),
         link_health().prop_map(Message::from),
+        joint_command().prop_map(Message::from),
     ]
 }
 
@@ -270,6 +299,20 @@ proptest! {
         prop_assert_eq!(
             encode_to_vec(&bad.into()),
             Err(EncodeError::InvalidValue { kind: MessageKind::LinkHealth, field })
+        );
+    }
+
+    #[test]
+    fn joint_commands_with_vectors_of_different_lengths_are_never_sent(
+        c in joint_command(),
+        q in joints(),
+        qd in joints(),
+    ) {
+        prop_assume!(q.len() != qd.len());
+        let bad = JointCommand { q_rad: q, qd_radps: qd, ..c };
+        prop_assert_eq!(
+            encode_to_vec(&bad.into()),
+            Err(EncodeError::InvalidValue { kind: MessageKind::JointCommand, field: "qd_radps" })
         );
     }
 

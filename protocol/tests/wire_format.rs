@@ -63,6 +63,17 @@ const VECTORS: &[(&str, &str)] = &[
         // | hold_entries_without_link_fault=2 | gaps_coasted=41 (29)
         "0107010c8080a8b1e39fe7cb17a09c01e8fe02a08d06e0f301f8d20101030229",
     ),
+    (
+        "joint_command",
+        // 01 08 | seq=2002 (d2 0f) | sent_ns varint (9 bytes)
+        // | q_rad: len 3, 0.5, -0.25, 1.5 | qd_radps: len 3, 0, 0.125, -2 | enabled=1
+        "0108d20f95a391ede39fe7cb1703000000000000e03f000000000000d0bf000000000000f83f030000000000000000000000000000c03f00000000000000c001",
+    ),
+    (
+        "joint_command_hold",
+        // 01 08 | seq=1 | sent_ns=5 | q_rad: len 0 | qd_radps: len 0 | enabled=0
+        "01080105000000",
+    ),
 ];
 
 #[test]

@@ -3,8 +3,8 @@
 #![allow(dead_code)]
 
 use protocol::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointVec, LinkHealth, Message,
-    NullSpaceMode, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
+    Message, NullSpaceMode, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
 };
 
 /// A joint vector from a slice that is known to fit.
@@ -110,6 +110,28 @@ pub fn link_health_noisy() -> LinkHealth {
     }
 }
 
+/// A slave tracking with a three-joint arm.
+pub fn joint_command() -> JointCommand {
+    JointCommand {
+        seq: 2002,
+        sent_ns: 1_700_000_000_125_456_789,
+        q_rad: jv(&[0.5, -0.25, 1.5]),
+        qd_radps: jv(&[0.0, 0.125, -2.0]),
+        enabled: true,
+    }
+}
+
+/// The first command of a slave that has no joint state yet: hold, no joints.
+pub fn joint_command_hold() -> JointCommand {
+    JointCommand {
+        seq: 1,
+        sent_ns: 5,
+        q_rad: JointVec::new(),
+        qd_radps: JointVec::new(),
+        enabled: false,
+    }
+}
+
 /// One named sample of every message kind (and every operator command).
 pub fn samples() -> Vec<(&'static str, Message)> {
     vec![
@@ -138,5 +160,7 @@ pub fn samples() -> Vec<(&'static str, Message)> {
         ("device_joint_state", device_joint_state().into()),
         ("device_torque", device_torque().into()),
         ("link_health_noisy", link_health_noisy().into()),
+        ("joint_command", joint_command().into()),
+        ("joint_command_hold", joint_command_hold().into()),
     ]
 }
