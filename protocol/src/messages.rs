@@ -260,8 +260,12 @@ pub enum OperatorCommand {
     SetNullSpaceMode(NullSpaceMode),
 }
 
-/// External master device -> master station: measured joint state of a real
-/// (or separately simulated) master robot.
+/// External hardware driver -> station: measured joint state of a real (or
+/// separately simulated) robot.
+///
+/// A generic joint state of a piece of hardware: the master device's on
+/// `master/device/joint_state` (to the master station), the slave arm's on
+/// `slave/robot/joint_state` (to the slave station); see [`keys`](crate::keys).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceJointState {
@@ -364,4 +368,42 @@ pub struct LinkHealth {
     /// Number of gaps in the peer's messages bridged without a HOLD since the
     /// station started.
     pub gaps_coasted: u64,
+}
+
+/// Slave station -> external robot driver: the joint motion to track, for a
+/// position-controlled slave arm.
+///
+/// `q_rad` and `qd_radps` have one entry per joint, the same number.
+/// [`decode`](crate::decode) rejects (and [`encode`](crate::encode) refuses)
+/// vectors of different lengths, as
+/// [`DecodeError::InvalidValue`](crate::DecodeError::InvalidValue) on
+/// `qd_radps`. Both are checked, and must be finite, even when `enabled` is
+/// `false`.
+///
+/// ```
+/// use protocol::{decode_as, encode_to_vec, JointCommand, JointVec, Message};
+/// let c = JointCommand {
+///     seq: 1,
+///     sent_ns: 1_700_000_000_000_000_000,
+///     q_rad: JointVec::try_from([0.5, -0.25]).expect("fits"),
+///     qd_radps: JointVec::try_from([0.0, 0.1]).expect("fits"),
+///     enabled: true,
+/// };
+/// let bytes = encode_to_vec(&Message::from(c)).expect("valid");
+/// assert_eq!(decode_as::<JointCommand>(&bytes), Ok(c));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointCommand {
+    /// Sequence number, incremented per command (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// Desired joint positions, rad.
+    pub q_rad: JointVec,
+    /// Desired joint rates (feed-forward), rad/s; as many as `q_rad`.
+    pub qd_radps: JointVec,
+    /// `false`: the driver must hold the arm where it is (brakes or zero
+    /// velocity) and ignore `q_rad` and `qd_radps`.
+    pub enabled: bool,
 }
