@@ -14,6 +14,8 @@
 //! - [`master`]: task-space impedance (13-14) with the null-space laws (16-17).
 //! - [`slave`]: inverse kinematics and joint PD control.
 //! - [`plant`]: RK4 plants with hard stops; [`registration`]: master-to-task mapping.
+//! - [`path`]: reference paths (the W path, CSV text); [`operator`]: the simulated operator,
+//!   a PD hand on a reference moving along a path (one force law for studies and stations).
 
 pub mod dynamics;
 pub mod kinematics;
@@ -21,6 +23,8 @@ pub mod limits;
 pub mod manipulability;
 pub mod master;
 pub mod model;
+pub mod operator;
+pub mod path;
 pub mod plant;
 pub mod registration;
 pub mod slave;
@@ -29,6 +33,8 @@ pub mod spd;
 pub use manipulability::{Ellipsoid, Tmi, tmi};
 pub use master::{ControlError, MasterController, MasterGains, MasterOutput, NullSpaceMode};
 pub use model::{ModelError, PlanarRobot, RobotSpec, paper};
+pub use operator::{Operator, OperatorGains, PacedOperator, Traversal};
+pub use path::{Path, PathError};
 pub use plant::{JointState, PlantError, StepEvents, TorquePlant};
 pub use registration::Registration;
 pub use slave::{IkError, JointPd};

@@ -17,7 +17,7 @@ use teleop::machine::{Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopStat
 use teleop::stats::RunningMeanMax;
 
 use crate::config::{Device, MasterConfig, Mode};
-use crate::operator::Operator;
+use control::PacedOperator;
 
 /// How long a `ResetFault` received in FAULT stays pending, waiting for the slave (which got
 /// the same command) to report that it left FAULT, s.
@@ -128,7 +128,7 @@ pub struct MasterStats {
 pub struct MasterCore<const N: usize> {
     controller: MasterController<N>,
     plant: Option<TorquePlant<N>>,
-    operator: Option<Operator>,
+    operator: Option<PacedOperator>,
     machine: TeleopMachine,
     link: LinkMonitor,
     device_link: LinkMonitor,
@@ -173,7 +173,7 @@ impl<const N: usize> MasterCore<N> {
         config: &MasterConfig,
         robot: control::PlanarRobot<N>,
         seed: SVector<f64, N>,
-        operator: Option<Operator>,
+        operator: Option<PacedOperator>,
     ) -> Result<Self, CoreError> {
         let registration = config.registration();
         let mode = match config.mode {
@@ -489,7 +489,7 @@ impl<const N: usize> MasterCore<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::operator::Path;
+    use control::{OperatorGains, Path};
 
     fn slave_state(state: protocol::TeleopState) -> SlaveState {
         let s = control::paper::slave();
@@ -504,7 +504,7 @@ mod tests {
     }
 
     fn core() -> MasterCore<4> {
-        let op = Operator::new(Path::w_path(), 60.0, 6.0, 0.02);
+        let op = PacedOperator::new(Path::w_path(), OperatorGains::paper());
         MasterCore::new(
             &MasterConfig::default(),
             control::paper::master(),
@@ -650,7 +650,7 @@ mod tests {
     #[test]
     fn engages_follows_and_holds_on_stale_slave() {
         let config = MasterConfig::default();
-        let op = Operator::new(Path::w_path(), 60.0, 6.0, 0.02);
+        let op = PacedOperator::new(Path::w_path(), OperatorGains::paper());
         let mut core = MasterCore::new(
             &config,
             control::paper::master(),

@@ -23,7 +23,6 @@
 
 mod config;
 mod core;
-mod operator;
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -35,6 +34,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use control::nalgebra::SVector;
+use control::{OperatorGains, PacedOperator, Path};
 use protocol::keys::{self, Rig};
 use protocol::{
     DeviceJointState, DeviceTorque, FaultReason, Heartbeat, Message, OperatorCommand, SlaveState,
@@ -62,7 +62,6 @@ use zenoh::sample::SampleKind;
 
 use crate::config::{Device, MasterConfig, Mode};
 use crate::core::{MasterCore, MasterInput, MasterStep};
-use crate::operator::{Operator, Path};
 
 /// Master station of the teleoperation pair.
 #[derive(Debug, Parser)]
@@ -176,15 +175,20 @@ fn main() -> Result<()> {
             let path = if config.operator.path_csv.is_empty() {
                 Path::w_path()
             } else {
-                Path::from_csv_file(&config.operator.path_csv)
-                    .context("loading the operator path")?
+                let file = &config.operator.path_csv;
+                std::fs::read_to_string(file)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|text| Ok(Path::from_csv_str(&text, file)?))
+                    .with_context(|| format!("loading the operator path {file}"))?
             };
             let o = &config.operator;
-            Some(Operator::new(
+            Some(PacedOperator::new(
                 path,
-                o.kp_n_per_m,
-                o.kd_ns_per_m,
-                o.speed_mps,
+                OperatorGains {
+                    kp_n_per_m: o.kp_n_per_m,
+                    kd_ns_per_m: o.kd_ns_per_m,
+                    speed_mps: o.speed_mps,
+                },
             ))
         }
     };

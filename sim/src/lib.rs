@@ -1,14 +1,10 @@
-//! Offline simulator of manipulability-matched teleoperation: plants, the simulated operator,
-//! reference paths, the paper's studies, reports and plots.
+//! Offline simulator of manipulability-matched teleoperation: the paper's studies, reports and
+//! plots (the plants, the simulated operator and the paths are `control`'s).
 //!
 //! Everything here is deterministic: the same parameters give bit-identical results.
 
-pub mod operator;
-pub mod path;
 pub mod study;
 
-pub use operator::{Operator, OperatorGains, Traversal};
-pub use path::{Path, PathError};
 pub use study::{Scenario, ScenarioResult, StudyError, StudyParams};
 pub mod plots;
 pub mod report;

@@ -5,13 +5,14 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
+use control::Path;
 use control::nalgebra::SVector;
 use control::{Registration, paper, spd};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+use sim::plots;
 use sim::report::{self, PaperReport};
 use sim::study::{self, Mat2, Scenario, StudyParams, mat2};
-use sim::{Path, plots};
 
 /// Offline simulator of manipulability-matched teleoperation (Torabi et al.): a redundant 4-DoF
 /// planar master with a TMI null-space controller drives a 2-DoF planar slave.
@@ -301,7 +302,9 @@ fn cmd_trajectory(a: &TrajectoryArgs) -> Result<()> {
     if !(a.speed.is_finite() && a.speed > 0.0 && a.speed <= 1.0) {
         bail!("--speed {} must be in (0, 1] m/s", a.speed);
     }
-    let path = Path::from_csv_file(&a.path)?;
+    let text = std::fs::read_to_string(&a.path)
+        .with_context(|| format!("cannot read path file {}", a.path.display()))?;
+    let path = Path::from_csv_str(&text, &a.path.display().to_string())?;
     let seed = match &a.q0 {
         Some(q) => {
             finite("--q0", q, 4)?;

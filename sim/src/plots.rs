@@ -10,8 +10,8 @@ use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use crate::path::Path;
 use crate::study::{Fig5Result, Mat2, ScenarioResult, Workspace};
+use control::path::Path;
 
 /// A plotting failure, with the file it concerns.
 #[derive(Debug, thiserror::Error)]

@@ -5,10 +5,10 @@ use std::fmt::Write as _;
 use control::Registration;
 use serde::{Deserialize, Serialize};
 
-use crate::path::Path;
 use crate::study::{
     self, Fig5Result, Scenario, ScenarioResult, StudyError, StudyParams, Workspace,
 };
+use control::path::Path;
 
 /// Areas of the Fig. 6 workspaces.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

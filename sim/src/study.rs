@@ -7,8 +7,8 @@ use control::spd;
 use control::{MasterController, MasterGains, NullSpaceMode, PlanarRobot, Registration, paper};
 use serde::{Deserialize, Serialize};
 
-use crate::operator::{Operator, OperatorGains, Traversal};
-use crate::path::Path;
+use control::operator::{Operator, OperatorGains, Traversal};
+use control::path::Path;
 
 /// Parameters shared by the studies.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

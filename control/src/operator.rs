@@ -1,11 +1,11 @@
 //! The simulated operator: the paper's "internal PD controller" that sets the hand force `F_h`
 //! so the master's end-effector follows a reference moving along a path at constant speed.
 
-use control::Registration;
-use control::nalgebra::Vector2;
+use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 use crate::path::Path;
+use crate::registration::Registration;
 
 /// Gains and speed of the simulated operator.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -105,7 +105,85 @@ impl Operator {
         let (p, v) = self.reference(t);
         let p_m = self.registration.point_to_master(&p);
         let v_m = self.registration.vector_to_master(&v);
-        (p_m - x_master) * self.gains.kp_n_per_m + (v_m - xd_master) * self.gains.kd_ns_per_m
+        self.gains.hand_force(&p_m, &v_m, x_master, xd_master)
+    }
+}
+
+impl OperatorGains {
+    /// The operator's force law, the one both the offline studies and the stations use: the
+    /// hand pulls the end-effector (`x`, `xd`) towards the reference (`x_ref`, `v_ref`), all in
+    /// the master frame, N.
+    #[must_use]
+    pub fn hand_force(
+        &self,
+        x_ref: &Vector2<f64>,
+        v_ref: &Vector2<f64>,
+        x: &Vector2<f64>,
+        xd: &Vector2<f64>,
+    ) -> Vector2<f64> {
+        (x_ref - x) * self.kp_n_per_m + (v_ref - xd) * self.kd_ns_per_m
+    }
+}
+
+/// An operator whose clock runs only while the station lets it move: the reference waits at
+/// its place during alignment, hold or fault and goes on from there (the stations' simulated
+/// operator, back and forth along the path). Never allocates.
+#[derive(Debug, Clone)]
+pub struct PacedOperator {
+    /// The operator (path, gains, traversal; its registration is not used: the station maps
+    /// task-frame references into the master frame itself).
+    pub operator: Operator,
+    /// Time the reference has been moving, s.
+    moving_time_s: f64,
+    /// Distance travelled along the path (unfolded, back and forth), m.
+    pub travelled_m: f64,
+}
+
+impl PacedOperator {
+    /// An operator at the start of `path`, back and forth at `gains.speed_mps`.
+    #[must_use]
+    pub fn new(path: Path, gains: OperatorGains) -> Self {
+        Self {
+            operator: Operator {
+                path,
+                gains,
+                registration: Registration::identity(),
+                traversal: Traversal::BackAndForth,
+            },
+            moving_time_s: 0.0,
+            travelled_m: 0.0,
+        }
+    }
+
+    /// The path.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.operator.path
+    }
+
+    /// Reference position and velocity (task frame) now, and advances the reference by `dt`
+    /// if `moving` (a still reference has zero velocity).
+    pub fn reference(&mut self, moving: bool, dt: f64) -> (Vector2<f64>, Vector2<f64>) {
+        let (x, v) = self.operator.reference(self.moving_time_s);
+        if moving {
+            self.moving_time_s += dt;
+            self.travelled_m = self.moving_time_s * self.operator.gains.speed_mps;
+            (x, v)
+        } else {
+            (x, Vector2::zeros())
+        }
+    }
+
+    /// The hand force on the master (all arguments in the master frame): [`OperatorGains::hand_force`].
+    #[must_use]
+    pub fn force(
+        &self,
+        x_ref: &Vector2<f64>,
+        v_ref: &Vector2<f64>,
+        x: &Vector2<f64>,
+        xd: &Vector2<f64>,
+    ) -> Vector2<f64> {
+        self.operator.gains.hand_force(x_ref, v_ref, x, xd)
     }
 }
 
@@ -133,5 +211,25 @@ mod tests {
         // Zero force when on the reference and moving with it.
         let (p, v) = op.reference(12.3);
         assert!(op.force(12.3, &p, &v).norm() < 1e-12);
+    }
+
+    #[test]
+    fn paced_reference_waits_then_goes_back_and_forth() {
+        let mut op = PacedOperator::new(Path::w_path(), OperatorGains::paper());
+        let len = op.path().length();
+        let start = op.path().points[0];
+        let end = *op.path().points.last().expect("points");
+        // Not moving: the reference stays at the start with zero velocity.
+        let (x0, v0) = op.reference(false, 1.0);
+        assert!((x0 - start).norm() < 1e-12 && v0.norm() == 0.0);
+        // Moving for one lap reaches the end, another brings it back.
+        let lap = len / 0.02;
+        let _ = op.reference(true, lap);
+        let (x, _) = op.reference(false, 0.0);
+        assert!((x - end).norm() < 1e-9);
+        let _ = op.reference(true, lap);
+        let (x, _) = op.reference(false, 0.0);
+        assert!((x - start).norm() < 1e-9);
+        assert!((op.travelled_m - 2.0 * len).abs() < 1e-9);
     }
 }

@@ -1,21 +1,12 @@
-//! Reference paths in the task (slave) frame: polylines parametrised by arc length.
+//! Reference paths in the task (slave) frame: polylines parametrised by arc length. Reading
+//! a path file is the caller's business: [`Path::from_csv_str`] parses its text.
 
-use std::path::Path as FsPath;
-
-use control::nalgebra::Vector2;
+use nalgebra::Vector2;
 
 /// Why a path could not be built or read.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum PathError {
-    /// The file could not be read.
-    #[error("cannot read path file {path}: {source}")]
-    Io {
-        /// File name.
-        path: String,
-        /// Underlying error.
-        source: std::io::Error,
-    },
     /// A CSV line is not `x,y` with two numbers.
     #[error("{path}:{line}: expected `x,y` in metres, got {text:?}")]
     Malformed {
@@ -125,17 +116,6 @@ impl Path {
             pts.push(Vector2::new(x, y));
         }
         Self::new(&pts, name)
-    }
-
-    /// Read a CSV file of waypoints.
-    pub fn from_csv_file(path: impl AsRef<FsPath>) -> Result<Self, PathError> {
-        let path = path.as_ref();
-        let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| PathError::Io {
-            path: name.clone(),
-            source,
-        })?;
-        Self::from_csv_str(&text, &name)
     }
 
     /// First waypoint, m.
