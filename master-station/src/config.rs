@@ -202,6 +202,25 @@ impl MasterConfig {
         let r = &self.registration;
         control::Registration::new(r.rotation_rad, r.motion_scale, r.offset_m)
     }
+
+    /// What the control core needs of this configuration.
+    #[must_use]
+    pub fn core_params(&self) -> teleop::master::MasterParams {
+        teleop::master::MasterParams {
+            rate_hz: self.rate_hz,
+            watchdog_budget_ms: self.watchdog_budget_ms,
+            link_rule: self.link_rule,
+            teleop: self.teleop,
+            auto_engage: self.auto_engage,
+            registration: self.registration(),
+            law: match self.mode {
+                Mode::Tmi => control::NullSpaceMode::Tmi,
+                Mode::Yoshikawa => control::NullSpaceMode::Yoshikawa,
+                // The rehab master is a 2-DoF robot: no null space.
+                Mode::Rehab => control::NullSpaceMode::Off,
+            },
+        }
+    }
 }
 
 #[cfg(test)]

@@ -22,7 +22,6 @@
 //! station in FAULT (`peer_fault`, see `core.rs`).
 
 mod config;
-mod core;
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -37,10 +36,10 @@ use control::nalgebra::SVector;
 use control::{OperatorGains, PacedOperator, Path};
 use protocol::keys::{self, Rig};
 use protocol::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, Message, OperatorCommand, SlaveState,
-    StationRole, decode_as,
+    FaultReason, Heartbeat, Message, OperatorCommand, SlaveState, StationRole, decode_as,
 };
 use serde_json::json;
+use station_runtime::device::{DeviceTopics, ExternalMasterDevice};
 use station_runtime::handover::{self, RingReceiver};
 use station_runtime::net::{NetArgs, Transport};
 use station_runtime::outbox::spawn_outbox_with;
@@ -55,13 +54,15 @@ use station_runtime::station::{
 };
 use teleop::gate::{RejectReason, StalenessFilter};
 use teleop::link::LinkHealthSnapshot;
+use teleop::link::LinkRule;
 use teleop::machine::{TeleopState, Transition, TransitionReason};
 use teleop::stats::LatencyHistogram;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
 use crate::config::{Device, MasterConfig, Mode};
-use crate::core::{MasterCore, MasterInput, MasterStep};
+use teleop::device::{MasterDevice, SimMasterDevice};
+use teleop::master::{MasterCore, MasterInput, MasterStep};
 
 /// Master station of the teleoperation pair.
 #[derive(Debug, Parser)]
@@ -195,25 +196,21 @@ fn main() -> Result<()> {
     let runtime = station_tokio_runtime().context("starting the tokio runtime")?;
     match config.mode {
         Mode::Tmi | Mode::Yoshikawa => {
-            let core = MasterCore::new(
-                &config,
-                control::paper::master(),
-                SVector::from(control::paper::MASTER_Q0),
-                operator,
-            )
-            .context("initialising the master")?;
-            runtime.block_on(run(cli, config, rig, core))
+            let robot = control::paper::master();
+            let seed = SVector::from(control::paper::MASTER_Q0);
+            runtime.block_on(run(cli, config, rig, robot, seed, operator))
         }
         Mode::Rehab => {
             let q0 = control::paper::MASTER_Q0;
-            let core = MasterCore::new(
-                &config,
+            let seed = SVector::from([q0[0], q0[1]]);
+            runtime.block_on(run(
+                cli,
+                config,
+                rig,
                 control::paper::rehab(),
-                SVector::from([q0[0], q0[1]]),
+                seed,
                 operator,
-            )
-            .context("initialising the rehab master")?;
-            runtime.block_on(run(cli, config, rig, core))
+            ))
         }
     }
 }
@@ -250,7 +247,9 @@ async fn run<const N: usize>(
     cli: Cli,
     config: MasterConfig,
     rig: Rig,
-    mut core: MasterCore<N>,
+    robot: control::PlanarRobot<N>,
+    seed: SVector<f64, N>,
+    operator: Option<PacedOperator>,
 ) -> Result<()> {
     let stop = StopFlag::new();
     stop_on_signals(stop.clone()).context("installing signal handlers")?;
@@ -377,36 +376,39 @@ async fn run<const N: usize>(
         .map_err(anyhow_z)
         .with_context(|| format!("subscribing to {cmd_key}"))?;
 
-    // External device joint states.
-    let (dev_writer, mut dev_reader) = handover::latest(DeviceJointState::default());
-    let dev_writer = Mutex::new(dev_writer);
-    let dev_rejected = Arc::new(AtomicU64::new(0));
-    let _dev_sub = if config.device == Device::External {
-        let key = keys::device_joint_state(&rig);
-        let rejected = Arc::clone(&dev_rejected);
-        Some(
-            session
-                .declare_subscriber(&key)
-                .callback(move |sample| {
-                    let arrival = monotonic_ns();
-                    match decode_as::<DeviceJointState>(&sample.payload().to_bytes()) {
-                        Ok(d) if d.q_rad.len() == N && d.qd_radps.len() == N => {
-                            if let Ok(mut w) = dev_writer.lock() {
-                                w.publish_at(d, arrival);
-                            }
-                        }
-                        _ => {
-                            rejected.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                })
+    // The device: the simulated master under the simulated operator, or a driver over Zenoh.
+    let publisher_options = config
+        .publisher
+        .options(1_000_000_000 / u64::from(config.rate_hz), &config.rt.cpus);
+    let (device, device_link): (Box<dyn MasterDevice<N>>, _) = match operator {
+        Some(op) => {
+            let sim = SimMasterDevice::new(
+                robot,
+                seed,
+                op,
+                config.registration(),
+                config.plant_substeps as usize,
+            )
+            .context("initialising the master")?;
+            (Box::new(sim), None)
+        }
+        None => {
+            let rule = LinkRule::new(config.watchdog_budget_ms, config.link_rule, config.rate_hz)?;
+            let topics = DeviceTopics {
+                joint_state: keys::device_joint_state(&rig),
+                command: keys::device_torque(&rig),
+                thread: "master-dev-pub",
+                options: publisher_options.clone(),
+                stop: stop.clone(),
+            };
+            let (external, link) = ExternalMasterDevice::declare(&session, topics, rule, seed)
                 .await
-                .map_err(anyhow_z)
-                .with_context(|| format!("subscribing to {key}"))?,
-        )
-    } else {
-        None
+                .map_err(anyhow::Error::msg)?;
+            (Box::new(external), Some(link))
+        }
     };
+    let mut core =
+        MasterCore::new(&config.core_params(), robot, device).context("initialising the master")?;
 
     // Liveliness: announce ourselves, watch the slave.
     let _token = session
@@ -446,14 +448,6 @@ async fn run<const N: usize>(
         .await
         .map_err(anyhow_z)
         .with_context(|| format!("declaring publisher {sp_key}"))?;
-    let torque_pub = session
-        .declare_publisher(keys::device_torque(&rig))
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::RealTime)
-        .express(true)
-        .await
-        .map_err(anyhow_z)
-        .context("declaring the device torque publisher")?;
     let hb_pub = session
         .declare_publisher(keys::master_heartbeat(&rig))
         .congestion_control(CongestionControl::Drop)
@@ -468,13 +462,11 @@ async fn run<const N: usize>(
     let sp_rec = rec_handle.clone().zip(channels.map(|c| c.setpoint_tx));
     let (mut outbox, outbox_thread) = spawn_outbox_with(
         "master-pub",
-        vec![sp_pub, torque_pub],
+        vec![sp_pub],
         1024,
         stop.clone(),
-        // One setpoint (and torque) per period: the spin window's clock.
-        config
-            .publisher
-            .options(1_000_000_000 / u64::from(config.rate_hz), &config.rt.cpus),
+        // One setpoint per period: the spin window's clock.
+        publisher_options,
         move |frame, sent| {
             if frame.topic == 0 {
                 pub_times.store(frame.seq, sent.unix_ns);
@@ -594,7 +586,6 @@ async fn run<const N: usize>(
     let rt_settings = config.rt.clone();
     let duration = cli.station.duration;
     let rec_decimation = u64::from(config.record_decimation);
-    let external = config.device == Device::External;
     let rt_stop = stop.clone();
     let rt_state = Arc::clone(&state_now);
     let rt_gone = Arc::clone(&slave_gone);
@@ -608,7 +599,6 @@ async fn run<const N: usize>(
                 tracing::warn!("real-time setting refused: {w}");
             }
             let mut rt = RtLoop::new(rate_hz)?.with_stop_flag(rt_stop);
-            let mut torque_seq = 0;
             let stats = rt.run(|tick| {
                 if duration.is_some_and(|d| tick.t_s >= d) {
                     return std::ops::ControlFlow::Break(());
@@ -635,15 +625,6 @@ async fn run<const N: usize>(
                     input.slave_is_new = s.is_new;
                     input.slave_arrival_s = s.stamp_ns as f64 * 1e-9;
                 }
-                if external {
-                    let d = dev_reader.read();
-                    if d.is_published() {
-                        input.device = Some((d.value.q_rad, d.value.qd_radps));
-                        input.device_seq_sent = (d.value.seq, d.value.sent_ns);
-                        input.device_is_new = d.is_new;
-                        input.device_arrival_s = d.stamp_ns as f64 * 1e-9;
-                    }
-                }
                 let out = core.step(tick.t_s, &input, unix_time_ns());
                 if tick.cycle % HEALTH_EVERY_CYCLES == 0 {
                     let h = core.stats.hold;
@@ -653,16 +634,6 @@ async fn run<const N: usize>(
                     );
                 }
                 outbox.send(0, &Message::Setpoint(out.setpoint));
-                if external {
-                    torque_seq += 1;
-                    let torque = DeviceTorque {
-                        seq: torque_seq,
-                        sent_ns: unix_time_ns(),
-                        tau_nm: out.tau,
-                        enabled: out.state.is_moving(),
-                    };
-                    outbox.send(1, &Message::DeviceTorque(torque));
-                }
                 rt_state.store(state_index(out.state), Ordering::Relaxed);
                 rt_stale.store(out.slave_me_stale, Ordering::Relaxed);
                 rt_peer_fault.store(
@@ -700,6 +671,7 @@ async fn run<const N: usize>(
         let _ = f.join();
     }
     let _ = heartbeat.await;
+    let device_rejected = device_link.map_or(0, station_runtime::device::DeviceLink::join);
     let rec_report = match recorder {
         Some(r) => Some(r.finish().context("finishing the recording")?),
         None => None,
@@ -734,7 +706,7 @@ async fn run<const N: usize>(
         "station": "master",
         "rig": rig.as_str(),
         "mode": config.mode.as_str(),
-        "device": match config.device { Device::Sim => "sim", Device::External => "external" },
+        "device": core.device_kind(),
         "final_state": core.machine().state(),
         "state_transitions": transitions,
         "loop": loop_stats,
@@ -758,7 +730,7 @@ async fn run<const N: usize>(
         "device_link_rule": core.device_link().map(|l| *l.stats()),
         "control_errors": st.control_errors,
         "refused_resets": st.refused_resets,
-        "device_rejected": dev_rejected.load(Ordering::Relaxed),
+        "device_rejected": device_rejected,
         "outbox": {
             "dropped": outbox_counters.dropped.load(Ordering::Relaxed),
             "encode_errors": outbox_counters.encode_errors.load(Ordering::Relaxed),

@@ -6,6 +6,8 @@
 //!   other threads (a latest-value triple buffer and a drop-counting SPSC ring).
 //! - [`recorder`]: an MCAP writer (JSON messages with JSON schemas, which Foxglove plots
 //!   without plugins) on its own thread, flushed at least once a second.
+//! - [`device`]: external devices over Zenoh (the master's device, the slave's robot) behind
+//!   the `teleop::device` seams.
 //! - [`net`]: zenoh configuration from the shared network flags; [`outbox`]: the control
 //!   thread's lock-free path to a publisher thread; [`station`]: receive counters, summary
 //!   pieces, burst logging, signals.
@@ -14,6 +16,7 @@
 //! The control thread only ever touches [`rt`], [`handover`] and `teleop`: none of them
 //! allocate, block or do I/O in steady state. The recorder runs elsewhere.
 
+pub mod device;
 pub mod handover;
 pub mod net;
 pub mod outbox;

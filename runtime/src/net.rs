@@ -229,6 +229,35 @@ impl NetArgs {
     }
 }
 
+/// A publisher for the control loop's data (setpoints, states, device commands): never
+/// blocks (`CongestionControl::Drop`), highest priority, sent at once (`express`: no batching).
+pub async fn declare_rt_publisher(
+    session: &zenoh::Session,
+    key: &str,
+) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+    session
+        .declare_publisher(key.to_owned())
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .priority(zenoh::qos::Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(|e| format!("declaring publisher {key}: {e}"))
+}
+
+/// A publisher for the station's heartbeat and link health: never blocks, below the control
+/// data's priority.
+pub async fn declare_status_publisher(
+    session: &zenoh::Session,
+    key: &str,
+) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+    session
+        .declare_publisher(key.to_owned())
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .priority(zenoh::qos::Priority::InteractiveHigh)
+        .await
+        .map_err(|e| format!("declaring publisher {key}: {e}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

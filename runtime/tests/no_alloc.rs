@@ -1,6 +1,7 @@
 //! The control-thread path must not allocate in steady state: the teleop state machine, the
-//! clutch, the link rule (`LinkMonitor`), the latest-value buffer, the event ring, the latency histogram and the
-//! loop itself. A counting global allocator counts allocations made by the current thread while
+//! clutch, the link rule (`LinkMonitor`), the latest-value buffer, the event ring, the latency
+//! histogram, the loop itself, and both stations' control cores (master and slave steps on
+//! simulated devices, through `teleop::pair::LoopbackPair`). A counting global allocator counts allocations made by the current thread while
 //! counting is switched on (other test threads do not disturb it).
 #![allow(clippy::unwrap_used)]
 
@@ -191,6 +192,68 @@ fn control_path_steady_state_allocates_nothing() {
     assert_eq!(last_seq, 199_999);
     assert!(max_err.is_finite());
     assert_eq!(visited, [true; 5], "every state visited");
+}
+
+/// Both control cores, stepped by the loopback pair through start-up, alignment, ENABLED, a
+/// mode change, a clutch, a disengage and a re-engage: allocations only at construction.
+#[test]
+fn both_control_cores_steady_state_allocate_nothing() {
+    use control::{NullSpaceMode, Path};
+    use teleop::machine::TeleopState;
+    use teleop::master::MasterInput;
+    use teleop::pair::{
+        LoopbackPair, SLAVE_START_M, master_params, paper_master, paper_slave, slave_params,
+    };
+    for law in [NullSpaceMode::Tmi, NullSpaceMode::Yoshikawa] {
+        let master = paper_master(&master_params(1000, law), Path::w_path()).unwrap();
+        let slave = paper_slave(&slave_params(1000), SLAVE_START_M).unwrap();
+        let mut pair = LoopbackPair::new(master, slave, 1000);
+        let mut enabled = 0u32;
+        // 12 s: about 9.4 s of alignment from the slave's start to the path start, then
+        // ENABLED; both cores' transition logs and statistics run in the counted region.
+        let n = allocations_during(|| {
+            for _ in 0..12_000 {
+                let step = pair.step();
+                enabled += u32::from(step.slave.state == TeleopState::Enabled);
+            }
+            // Commands through the master's step: clutch, a law change, disengage, re-engage.
+            let t = 12.0;
+            for (k, input) in [
+                MasterInput {
+                    clutch_press: true,
+                    ..MasterInput::default()
+                },
+                MasterInput {
+                    clutch_release: true,
+                    set_mode: Some(protocol::NullSpaceMode::Yoshikawa),
+                    ..MasterInput::default()
+                },
+                MasterInput {
+                    disengage: true,
+                    ..MasterInput::default()
+                },
+                MasterInput {
+                    engage: true,
+                    ..MasterInput::default()
+                },
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                let t = t + k as f64 * 1e-3;
+                let _ = pair.master.step(t, &MasterInput { now_s: t, ..input }, 0);
+            }
+            for _ in 0..1_000 {
+                let _ = pair.step();
+            }
+        });
+        assert_eq!(n, 0, "{law:?}: the control cores allocated {n} times");
+        assert!(
+            enabled > 2_000,
+            "{law:?}: slave ENABLED only {enabled} ticks"
+        );
+        assert!(pair.master.machine().total_transitions() >= 4, "{law:?}");
+    }
 }
 
 #[test]

@@ -9,6 +9,28 @@ use station_runtime::rt::{PhaseLock, PhaseLockError, RtSettings};
 use teleop::link::{LinkRule, LinkRuleSettings};
 use teleop::machine::TeleopConfig;
 
+/// Where the slave's joint state comes from and its joint commands go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Robot {
+    /// The simulated slave: joint PD on an RK4 plant, starting at `initial_ee_m`.
+    Sim,
+    /// A robot driver publishing `DeviceJointState` on `teleop/<rig>/slave/robot/joint_state`
+    /// and following the `JointCommand` on `teleop/<rig>/slave/robot/command`.
+    External,
+}
+
+impl Robot {
+    /// Lower-case name.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::External => "external",
+        }
+    }
+}
+
 /// Slave station configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -39,6 +61,8 @@ pub struct SlaveConfig {
     pub align_speed_mps: f64,
     /// Initial end-effector position of the simulated slave, m (the paper's start point).
     pub initial_ee_m: [f64; 2],
+    /// The simulated slave or an external robot driver over Zenoh.
+    pub robot: Robot,
     /// RK4 substeps of the simulated plant per control cycle.
     pub plant_substeps: u32,
     /// Joint-limit penalty gain `k_p` of the published (penalised) ellipsoid.
@@ -73,6 +97,7 @@ impl Default for SlaveConfig {
             link_rule: LinkRuleSettings::default(),
             align_speed_mps: 0.05,
             initial_ee_m: [0.48, -0.35],
+            robot: Robot::Sim,
             plant_substeps: 2,
             me_penalty_kp: control::master::DEFAULT_PENALTY_KP,
             pd_kp_nm_per_rad: [pd.kp[0], pd.kp[1]],
@@ -88,6 +113,28 @@ pub use station_runtime::station::ConfigError;
 use station_runtime::station::{positive, validate_rig_and_rate, validate_shared_settings};
 
 impl SlaveConfig {
+    /// What the control core needs of this configuration.
+    #[must_use]
+    pub fn core_params(&self) -> teleop::slave::SlaveParams {
+        teleop::slave::SlaveParams {
+            rate_hz: self.rate_hz,
+            watchdog_budget_ms: self.watchdog_budget_ms,
+            link_rule: self.link_rule,
+            teleop: self.teleop,
+            align_speed_mps: self.align_speed_mps,
+            me_penalty_kp: self.me_penalty_kp,
+        }
+    }
+
+    /// The joint PD of the simulated slave.
+    #[must_use]
+    pub fn pd(&self) -> control::JointPd<2> {
+        control::JointPd {
+            kp: control::nalgebra::SVector::from(self.pd_kp_nm_per_rad),
+            kd: control::nalgebra::SVector::from(self.pd_kd_nms_per_rad),
+        }
+    }
+
     /// Checks every value; the watchdog budget must exceed two control periods.
     pub fn validate(&self) -> Result<(), ConfigError> {
         validate_rig_and_rate(&self.rig, self.rate_hz)?;

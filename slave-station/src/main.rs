@@ -11,7 +11,6 @@
 //! `slave-station --listen tcp/127.0.0.1:7447` runs the paper's slave with no config file.
 
 mod config;
-mod core;
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -44,8 +43,12 @@ use teleop::stats::LatencyHistogram;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
-use crate::config::SlaveConfig;
-use crate::core::{SlaveCore, SlaveInput, SlaveOutput};
+use crate::config::{Robot, SlaveConfig};
+use control::nalgebra::{SVector, Vector2};
+use station_runtime::device::{DeviceTopics, ExternalSlaveRobot};
+use teleop::device::{SimSlaveRobot, SlaveRobot};
+use teleop::link::LinkRule;
+use teleop::slave::{SlaveCore, SlaveInput, SlaveOutput};
 
 /// A setpoint that took this much longer on the way than the fastest recent ones is stale
 /// (rejected as `stale`, never applied): it was queued behind an outage.
@@ -60,6 +63,9 @@ const HEALTH_EVERY_CYCLES: u64 = 10;
 struct Cli {
     #[command(flatten)]
     station: StationArgs,
+    /// Simulated slave or an external robot driver over Zenoh (overrides the config file).
+    #[arg(long, value_enum)]
+    robot: Option<Robot>,
     /// Write per-setpoint latency samples here on exit (CSV: setpoint seq, tick wait,
     /// processing, publish hand-over and its wake-up and put parts, ns), for `teleop-bench`.
     #[arg(long, value_name = "FILE.csv")]
@@ -109,6 +115,9 @@ fn main() -> Result<()> {
     }
     if let Some(rate) = cli.station.rate_hz {
         config.rate_hz = rate;
+    }
+    if let Some(r) = cli.robot {
+        config.robot = r;
     }
     config.validate().context("invalid station configuration")?;
     check_duration(cli.station.duration)?;
@@ -348,8 +357,38 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         _ => None,
     };
 
+    // The robot: the simulated slave, or a driver over Zenoh; and the control core on it.
+    let model = control::paper::slave();
+    let seed = SVector::<f64, 2>::new(0.0, 0.4);
+    let q0 = model
+        .inverse_kinematics(&Vector2::from(config.initial_ee_m), &seed)
+        .context("initial_ee_m")?;
+    let (device, device_link): (Box<dyn SlaveRobot<2>>, _) = match config.robot {
+        Robot::Sim => {
+            let sim = SimSlaveRobot::new(model, q0, config.pd(), config.plant_substeps as usize);
+            (Box::new(sim), None)
+        }
+        Robot::External => {
+            let rule = LinkRule::new(config.watchdog_budget_ms, config.link_rule, config.rate_hz)?;
+            let topics = DeviceTopics {
+                joint_state: keys::robot_joint_state(&rig),
+                command: keys::robot_command(&rig),
+                thread: "slave-robot-pub",
+                options: config
+                    .publisher
+                    .options(1_000_000_000 / u64::from(config.rate_hz), &config.rt.cpus),
+                stop: stop.clone(),
+            };
+            let (external, link) = ExternalSlaveRobot::declare(&session, topics, rule, q0)
+                .await
+                .map_err(anyhow::Error::msg)?;
+            (Box::new(external), Some(link))
+        }
+    };
+    let mut core =
+        SlaveCore::new(&config.core_params(), model, device).context("initialising the slave")?;
+
     // The control thread.
-    let mut core = SlaveCore::new(&config).context("initialising the simulated slave")?;
     let rate_hz = config.rate_hz;
     let rt_settings = config.rt.clone();
     let phase_lock = config.phase_lock().context("phase_lock_wait_us")?;
@@ -386,6 +425,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                     fault_reset: false,
                     disengage: false,
                     delivery_excess_s: rt_counters.take_delivery_excess_ns() as f64 * 1e-9,
+                    now_unix_ns: unix_time_ns(),
                 };
                 while let Some(cmd) = cmd_rx.pop() {
                     match cmd {
@@ -473,6 +513,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         let _ = f.join();
     }
     let _ = heartbeat.await;
+    let robot_rejected = device_link.map_or(0, station_runtime::device::DeviceLink::join);
     let rec_report = match recorder {
         Some(r) => Some(r.finish().context("finishing the recording")?),
         None => None,
@@ -515,6 +556,9 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         "hold": core.hold,
         "link_rule": core.link_stats(),
         "ik_failures": core.ik_failures,
+        "robot": config.robot.as_str(),
+        "robot_rejected": robot_rejected,
+        "robot_link_rule": core.robot_link().map(|l| *l.stats()),
         "initial_ee_m": config.initial_ee_m,
         "final_ee_m": core.ee(),
         "outbox": {

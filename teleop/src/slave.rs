@@ -1,16 +1,34 @@
-//! The slave's control step, free of I/O: setpoint in, joint torques into the simulated plant,
-//! state out. The control thread calls [`SlaveCore::step`] once per tick; it never allocates.
+//! The slave's control core, free of I/O: setpoint in, a joint target to its [`SlaveRobot`]
+//! (the simulated plant or an external robot driver), state out. The control thread calls
+//! [`SlaveCore::step`] once per tick; it never allocates.
 
+use control::PlanarRobot;
 use control::nalgebra::{Matrix2, SVector, Vector2};
-use control::{JointPd, PlanarRobot, TorquePlant};
 use protocol::{FaultReason, JointVec, Setpoint, SlaveState, Spd2};
-use teleop::link::{HoldBook, LinkEvent, LinkMonitor, LinkRule, LinkRuleStats};
-use teleop::machine::{
+
+use crate::device::{JointTarget, SlaveRobot};
+use crate::link::{HoldBook, LinkEvent, LinkMonitor, LinkRule, LinkRuleSettings, LinkRuleStats};
+use crate::machine::{
     LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
 };
-use teleop::stats::{LatencyHistogram, RunningMeanMax};
+use crate::stats::{LatencyHistogram, RunningMeanMax};
 
-use crate::config::SlaveConfig;
+/// What the slave core needs of the station's configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlaveParams {
+    /// Control rate, Hz.
+    pub rate_hz: u32,
+    /// The configured HOLD budget, ms.
+    pub watchdog_budget_ms: f64,
+    /// How far the budget may follow the measured stalls.
+    pub link_rule: LinkRuleSettings,
+    /// State-machine tolerances.
+    pub teleop: TeleopConfig,
+    /// Speed of the command while ALIGNING (and of the catch-up after a coast), m/s.
+    pub align_speed_mps: f64,
+    /// Joint-limit penalty gain of the published manipulability ellipsoid.
+    pub me_penalty_kp: f64,
+}
 
 /// What the control thread hands to [`SlaveCore::step`] on one tick.
 #[derive(Debug, Clone, Copy)]
@@ -31,6 +49,8 @@ pub struct SlaveInput {
     pub disengage: bool,
     /// Largest delivery excess of the setpoints received since the previous tick, s.
     pub delivery_excess_s: f64,
+    /// Now, ns since the UNIX epoch (the stamp of a command to an external robot).
+    pub now_unix_ns: u64,
 }
 
 /// What one step produced.
@@ -78,8 +98,7 @@ pub struct HoldStats {
 /// Everything the slave's control thread owns.
 pub struct SlaveCore {
     robot: PlanarRobot<2>,
-    plant: TorquePlant<2>,
-    pd: JointPd<2>,
+    device: Box<dyn SlaveRobot<2>>,
     machine: TeleopMachine,
     link: LinkMonitor,
     dt_s: f64,
@@ -91,7 +110,7 @@ pub struct SlaveCore {
     hold_x: Vector2<f64>,
     last_me: Spd2,
     resume_until_s: Option<f64>,
-    /// Catching up with the setpoint after a coast (rule 5 of `station_runtime::link`).
+    /// Catching up with the setpoint after a coast (rule 5 of [`crate::link`]).
     catching_up: bool,
     /// Re-ALIGN on this tick: a coast ended with the setpoint beyond the alignment tolerance.
     realign: bool,
@@ -110,16 +129,8 @@ pub struct SlaveCore {
     pub tick_wait: LatencyHistogram,
 }
 
-/// The station could not start its simulated slave.
-#[derive(Debug, thiserror::Error)]
-pub enum CoreError {
-    /// The initial end-effector position is outside the workspace.
-    #[error("initial_ee_m: {0}")]
-    InitialPose(#[from] control::IkError),
-    /// Bad tolerances or timeout.
-    #[error(transparent)]
-    Teleop(#[from] teleop::machine::TeleopConfigError),
-}
+/// The slave could not start: bad tolerances, timeout or budget.
+pub type CoreError = crate::machine::TeleopConfigError;
 
 fn v2(a: [f64; 2]) -> Vector2<f64> {
     Vector2::new(a[0], a[1])
@@ -130,34 +141,28 @@ fn spd_of(m: &Matrix2<f64>) -> Option<Spd2> {
 }
 
 impl SlaveCore {
-    /// A slave at rest at `config.initial_ee_m`, DISABLED.
-    pub fn new(config: &SlaveConfig) -> Result<Self, CoreError> {
-        let robot = control::paper::slave();
-        let x0 = v2(config.initial_ee_m);
-        let seed = SVector::<f64, 2>::new(0.0, 0.4);
-        let q0 = robot.inverse_kinematics(&x0, &seed)?;
-        let plant = TorquePlant::new(robot, q0, config.plant_substeps as usize);
-        let pd = JointPd {
-            kp: SVector::from(config.pd_kp_nm_per_rad),
-            kd: SVector::from(config.pd_kd_nms_per_rad),
-        };
-        let teleop: TeleopConfig = config.teleop;
-        let machine = TeleopMachine::try_new(teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?;
+    /// The slave `robot` (its model) on `device`, DISABLED, holding where the device is.
+    pub fn new(
+        params: &SlaveParams,
+        robot: PlanarRobot<2>,
+        device: Box<dyn SlaveRobot<2>>,
+    ) -> Result<Self, CoreError> {
+        let q0 = device.joints().q;
+        let machine = TeleopMachine::try_new(params.teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?;
         let link = LinkMonitor::new(LinkRule::new(
-            config.watchdog_budget_ms,
-            config.link_rule,
-            config.rate_hz,
+            params.watchdog_budget_ms,
+            params.link_rule,
+            params.rate_hz,
         )?);
-        let me = robot.ellipsoid(&q0, Some(config.me_penalty_kp)).me;
+        let me = robot.ellipsoid(&q0, Some(params.me_penalty_kp)).me;
         Ok(Self {
             robot,
-            plant,
-            pd,
+            device,
             machine,
             link,
-            dt_s: 1.0 / f64::from(config.rate_hz),
-            align_speed_mps: config.align_speed_mps,
-            me_penalty_kp: config.me_penalty_kp,
+            dt_s: 1.0 / f64::from(params.rate_hz),
+            align_speed_mps: params.align_speed_mps,
+            me_penalty_kp: params.me_penalty_kp,
             x_cmd: robot.forward(&q0),
             q_des: q0,
             q_hold: q0,
@@ -179,7 +184,7 @@ impl SlaveCore {
     /// Measured end-effector position now, m.
     #[must_use]
     pub fn ee(&self) -> [f64; 2] {
-        let x = self.robot.forward(&self.plant.state.q);
+        let x = self.robot.forward(&self.device.joints().q);
         [x.x, x.y]
     }
 
@@ -193,6 +198,12 @@ impl SlaveCore {
     #[must_use]
     pub fn link(&self) -> &LinkMonitor {
         &self.link
+    }
+
+    /// The robot's link monitor (`None` for the simulated slave).
+    #[must_use]
+    pub fn robot_link(&self) -> Option<&LinkMonitor> {
+        self.device.link()
     }
 
     /// The link rule's statistics (the summary's `link_rule`).
@@ -252,12 +263,27 @@ impl SlaveCore {
             self.realign = enabled && d > cfg.align_tolerance_m && d <= cfg.tracking_fault_m;
             self.catching_up = d <= cfg.align_tolerance_m;
         }
-        let link = match check.status {
+        let setpoint_link = match check.status {
             LinkStatus::Ok => LinkStatus::Ok,
             _ if input.master_gone => LinkStatus::Lost,
             other => other,
         };
-        let q = self.plant.state.q;
+        // The robot's own link, for a robot on the far side of one: the machine looks at the
+        // worse of the two, and a robot coasting (no fresh joint state) is not moved on.
+        let sensed = self.device.sense(input.now_s);
+        let (robot_link, robot_fresh) = match &sensed.link {
+            Some(robot_check) => {
+                self.hold.counts.note_link(robot_check);
+                (robot_check.status, robot_check.fresh)
+            }
+            None => (LinkStatus::Ok, true),
+        };
+        let link = match (setpoint_link, robot_link) {
+            (LinkStatus::Ok, LinkStatus::Ok) => LinkStatus::Ok,
+            (LinkStatus::Lost, _) | (_, LinkStatus::Lost) => LinkStatus::Lost,
+            _ => LinkStatus::Stale,
+        };
+        let q = self.device.joints().q;
         let ee = self.robot.forward(&q);
         let sp = input.setpoint;
         let target = sp.map(|s| v2(s.position_m));
@@ -288,7 +314,7 @@ impl SlaveCore {
             alignment_error_m,
             tracking_error_m,
             limit_violation: false,
-            non_finite: !q.iter().all(|v| v.is_finite()),
+            non_finite: sensed.bad_reading || !q.iter().all(|v| v.is_finite()),
             // The master's state is not a fault input of the slave: a master in FAULT sends
             // `engaged = false`, which disengages the slave.
             peer_fault: false,
@@ -298,7 +324,7 @@ impl SlaveCore {
         let mut transition = self.machine.step(t_s, &machine_input);
         let mut state = self.machine.state();
         if let Some(tr) = transition {
-            self.on_transition(&tr, ee);
+            self.on_transition(&tr, q, ee);
         }
         // Command for this state.
         let prev_cmd = self.x_cmd;
@@ -307,7 +333,8 @@ impl SlaveCore {
         match (state, target) {
             // Coasting (no fresh setpoint): the command stays where the last valid setpoint
             // put it, with zero velocity; nothing old moves the slave.
-            (TeleopState::Enabled | TeleopState::Aligning, Some(_)) if !check.fresh => {}
+            (TeleopState::Enabled | TeleopState::Aligning, Some(_))
+                if !check.fresh || !robot_fresh => {}
             (TeleopState::Enabled, Some(x)) => {
                 if !machine_input.clutch_pressed {
                     let v_sp = sp.map_or(Vector2::zeros(), |s| v2(s.velocity_mps));
@@ -357,30 +384,35 @@ impl SlaveCore {
             }
         };
         self.q_des = q_des;
-        let tau = self
-            .pd
-            .torque(&self.plant.state.q, &self.plant.state.qd, &q_des, &qd_des);
-        let stepped = self.plant.step(&tau, &Vector2::zeros(), self.dt_s);
-        let fault = match stepped {
-            Ok(ev) if ev.stop_engaged || ev.velocity_clamped => Some(TeleopInput {
-                limit_violation: true,
-                ..machine_input
-            }),
-            Ok(_) => None,
-            Err(_) => Some(TeleopInput {
+        let events = self.device.command(&JointTarget {
+            q: q_des,
+            qd: qd_des,
+            moving: !joint_hold,
+            dt_s: self.dt_s,
+            now_unix_ns: input.now_unix_ns,
+        });
+        let fault = if events.failed {
+            Some(TeleopInput {
                 non_finite: true,
                 ..machine_input
-            }),
+            })
+        } else if events.limit_violation {
+            Some(TeleopInput {
+                limit_violation: true,
+                ..machine_input
+            })
+        } else {
+            None
         };
         if let Some(fi) = fault {
             if let Some(tr) = self.machine.step(t_s, &fi) {
-                self.on_transition(&tr, ee);
+                self.on_transition(&tr, self.device.joints().q, ee);
                 transition = transition.or(Some(tr));
                 state = self.machine.state();
             }
         }
-        let q = self.plant.state.q;
-        let qd = self.plant.state.qd;
+        let joints = self.device.joints();
+        let (q, qd) = (joints.q, joints.qd);
         let ee = self.robot.forward(&q);
         // Statistics.
         if state == TeleopState::Enabled {
@@ -417,10 +449,10 @@ impl SlaveCore {
         }
     }
 
-    fn on_transition(&mut self, tr: &Transition, ee: Vector2<f64>) {
+    fn on_transition(&mut self, tr: &Transition, q: SVector<f64, 2>, ee: Vector2<f64>) {
         // Every non-moving state holds the joints where they are now.
         if !tr.to.is_moving() {
-            self.q_hold = self.plant.state.q;
+            self.q_hold = q;
             self.q_des = self.q_hold;
             self.x_cmd = ee;
         }
@@ -460,7 +492,15 @@ impl SlaveCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop::link::LinkRuleSettings;
+    use crate::pair::{SLAVE_START_M, slave_params as params};
+
+    fn paper_slave_with(params: &SlaveParams) -> SlaveCore {
+        crate::pair::paper_slave(params, SLAVE_START_M).unwrap()
+    }
+
+    fn paper_slave() -> SlaveCore {
+        paper_slave_with(&params(1000))
+    }
 
     fn sp(seq: u64, x: [f64; 2]) -> Setpoint {
         Setpoint {
@@ -489,6 +529,7 @@ mod tests {
                 fault_reset: false,
                 disengage: false,
                 delivery_excess_s: 0.0,
+                now_unix_ns: 0,
             };
             out = Some(core.step(t, &input));
         }
@@ -497,8 +538,7 @@ mod tests {
 
     #[test]
     fn aligns_slowly_then_follows_then_holds_without_drift() {
-        let config = SlaveConfig::default();
-        let mut core = SlaveCore::new(&config).unwrap();
+        let mut core = paper_slave();
         // 5 cm away: about 1 s of aligning at 5 cm/s.
         let target = [0.48, -0.30];
         let out = run(&mut core, 0, 500, target, true);
@@ -563,6 +603,7 @@ mod tests {
             fault_reset: false,
             disengage: false,
             delivery_excess_s: 0.0,
+            now_unix_ns: 0,
         };
         core.step(t, &input)
     }
@@ -580,7 +621,7 @@ mod tests {
     /// command does not move while coasting, and no jump when the setpoints come back.
     #[test]
     fn a_brief_gap_is_coasted_without_hold_or_motion() {
-        let mut core = SlaveCore::new(&SlaveConfig::default()).unwrap();
+        let mut core = paper_slave();
         let x = [0.48, -0.30];
         let (k0, seq) = enabled_at(&mut core, x);
         let transitions = core.machine().total_transitions();
@@ -615,7 +656,7 @@ mod tests {
     /// A coast that ends with the master 5 mm away (beyond the 2 mm tolerance) re-ALIGNs.
     #[test]
     fn a_gap_ending_far_away_realigns() {
-        let mut core = SlaveCore::new(&SlaveConfig::default()).unwrap();
+        let mut core = paper_slave();
         let x = [0.48, -0.30];
         let (k0, seq) = enabled_at(&mut core, x);
         for k in k0..k0 + 10 {
@@ -648,14 +689,14 @@ mod tests {
     /// lost setpoints does not.
     #[test]
     fn holds_are_classified_by_the_setpoint_that_ends_them() {
-        let config = SlaveConfig {
+        let params = SlaveParams {
             link_rule: LinkRuleSettings {
                 adaptive: false,
                 ..LinkRuleSettings::default()
             },
-            ..SlaveConfig::default()
+            ..params(1000)
         };
-        let mut core = SlaveCore::new(&config).unwrap();
+        let mut core = paper_slave_with(&params);
         let x = [0.48, -0.30];
         let (k0, seq) = enabled_at(&mut core, x);
         // The master stalls 40 ms.
@@ -707,7 +748,7 @@ mod tests {
     /// a device glitch, not motion) FAULTs as it would without the gap.
     #[test]
     fn a_glitch_after_a_gap_still_faults() {
-        let mut core = SlaveCore::new(&SlaveConfig::default()).unwrap();
+        let mut core = paper_slave();
         let x = [0.48, -0.30];
         let (k0, seq) = enabled_at(&mut core, x);
         for k in k0..k0 + 10 {

@@ -1,6 +1,7 @@
-//! The master's control step, free of I/O: slave state in, master torques and the setpoint out.
-//! Generic over the master's joint count (4 for the redundant master, 2 for "rehab"). The
-//! control thread calls [`MasterCore::step`] once per tick; it never allocates.
+//! The master's control core, free of I/O: slave state in, master torques (to its
+//! [`MasterDevice`]) and the setpoint out. Generic over the master's joint count (4 for the
+//! redundant master, 2 for "rehab"). The control thread calls [`MasterCore::step`] once per
+//! tick; it never allocates.
 //!
 //! A slave that reports FAULT (in a fresh `SlaveState`) is the state machine's `peer_fault`:
 //! the master leaves ALIGNING/ENABLED/HOLD for FAULT (`peer_fault`), latched until a reset
@@ -10,18 +11,38 @@
 //! for [`RESET_WINDOW_S`] (refused while the slave still reports FAULT), then dropped.
 
 use control::nalgebra::{Matrix2, SVector, Vector2};
-use control::{MasterController, MasterGains, NullSpaceMode, Registration, TorquePlant};
+use control::{MasterController, MasterGains, NullSpaceMode, Registration};
 use protocol::{JointVec, Setpoint, SlaveState};
-use teleop::link::{HoldBook, LinkMonitor, LinkRule};
-use teleop::machine::{Clutch, LinkStatus, TeleopInput, TeleopMachine, TeleopState, Transition};
-use teleop::stats::RunningMeanMax;
 
-use crate::config::{Device, MasterConfig, Mode};
-use control::PacedOperator;
+use crate::device::{MasterActuation, MasterDevice};
+use crate::link::{HoldBook, LinkMonitor, LinkRule, LinkRuleSettings};
+use crate::machine::{
+    Clutch, LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition,
+};
+use crate::stats::RunningMeanMax;
 
 /// How long a `ResetFault` received in FAULT stays pending, waiting for the slave (which got
 /// the same command) to report that it left FAULT, s.
 pub const RESET_WINDOW_S: f64 = 0.25;
+
+/// What the master core needs of the station's configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MasterParams {
+    /// Control rate, Hz.
+    pub rate_hz: u32,
+    /// The configured HOLD budget, ms.
+    pub watchdog_budget_ms: f64,
+    /// How far the budget may follow the measured stalls.
+    pub link_rule: LinkRuleSettings,
+    /// State-machine tolerances.
+    pub teleop: TeleopConfig,
+    /// Engage at start.
+    pub auto_engage: bool,
+    /// Master-to-task registration.
+    pub registration: Registration,
+    /// The null-space law at start.
+    pub law: NullSpaceMode,
+}
 
 /// What the control thread hands to [`MasterCore::step`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -50,14 +71,6 @@ pub struct MasterInput {
     pub fault_reset: bool,
     /// Null-space mode change command.
     pub set_mode: Option<protocol::NullSpaceMode>,
-    /// External device joint state (positions, rates), if any was received.
-    pub device: Option<(JointVec, JointVec)>,
-    /// Its sequence number and send stamp (the device's clock, ns).
-    pub device_seq_sent: (u64, u64),
-    /// It arrived since the previous tick.
-    pub device_is_new: bool,
-    /// Its arrival time, monotonic s.
-    pub device_arrival_s: f64,
 }
 
 /// What one step produced (plain data, for the outbox and the recorder).
@@ -127,11 +140,9 @@ pub struct MasterStats {
 /// Everything the master's control thread owns.
 pub struct MasterCore<const N: usize> {
     controller: MasterController<N>,
-    plant: Option<TorquePlant<N>>,
-    operator: Option<PacedOperator>,
+    device: Box<dyn MasterDevice<N>>,
     machine: TeleopMachine,
     link: LinkMonitor,
-    device_link: LinkMonitor,
     clutch: Clutch<2>,
     registration: Registration,
     dt_s: f64,
@@ -145,76 +156,39 @@ pub struct MasterCore<const N: usize> {
     pub stats: MasterStats,
 }
 
-/// The master could not start.
-#[derive(Debug, thiserror::Error)]
-pub enum CoreError {
-    /// The operator's path start is outside the master's workspace.
-    #[error("the path start ({x:.3}, {y:.3}) m is not reachable by the master: {source}")]
-    Unreachable {
-        /// Task-frame x.
-        x: f64,
-        /// Task-frame y.
-        y: f64,
-        /// IK's explanation.
-        source: control::IkError,
-    },
-    /// Bad tolerances or timeout.
-    #[error(transparent)]
-    Teleop(#[from] teleop::machine::TeleopConfigError),
-}
+/// The master could not start: bad tolerances, timeout or budget.
+pub type CoreError = crate::machine::TeleopConfigError;
 
 fn jv<const N: usize>(v: &SVector<f64, N>) -> JointVec {
     JointVec::from_slice(v.as_slice()).unwrap_or_default()
 }
 
 impl<const N: usize> MasterCore<N> {
-    /// A master at rest with its end-effector on the operator's path start.
+    /// A master on `device`, DISABLED (engaging at once with `auto_engage`).
     pub fn new(
-        config: &MasterConfig,
+        params: &MasterParams,
         robot: control::PlanarRobot<N>,
-        seed: SVector<f64, N>,
-        operator: Option<PacedOperator>,
+        device: Box<dyn MasterDevice<N>>,
     ) -> Result<Self, CoreError> {
-        let registration = config.registration();
-        let mode = match config.mode {
-            Mode::Tmi => NullSpaceMode::Tmi,
-            Mode::Yoshikawa => NullSpaceMode::Yoshikawa,
-            Mode::Rehab => NullSpaceMode::Off,
-        };
-        let controller = MasterController::new(robot, MasterGains::paper(), registration, mode);
-        let q0 = match &operator {
-            Some(op) => {
-                let start = op.path().start();
-                let target = registration.point_to_master(&start);
-                robot.inverse_kinematics(&target, &seed).map_err(|source| {
-                    CoreError::Unreachable {
-                        x: start.x,
-                        y: start.y,
-                        source,
-                    }
-                })?
-            }
-            None => seed,
-        };
-        let plant = (config.device == Device::Sim)
-            .then(|| TorquePlant::new(robot, q0, config.plant_substeps as usize));
-        let rule = LinkRule::new(config.watchdog_budget_ms, config.link_rule, config.rate_hz)?;
+        let registration = params.registration;
+        let controller =
+            MasterController::new(robot, MasterGains::paper(), registration, params.law);
+        let rule = LinkRule::new(params.watchdog_budget_ms, params.link_rule, params.rate_hz)?;
+        let joints = device.joints();
         Ok(Self {
             controller,
-            plant,
-            operator,
-            machine: TeleopMachine::try_new(config.teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?,
+            device,
+            machine: TeleopMachine::try_new(params.teleop, TeleopMachine::DEFAULT_LOG_CAPACITY)?,
             link: LinkMonitor::new(rule),
-            device_link: LinkMonitor::new(rule),
             clutch: Clutch::new(),
             registration,
-            dt_s: 1.0 / f64::from(config.rate_hz),
+            dt_s: 1.0 / f64::from(params.rate_hz),
             seq: 0,
-            want_engaged: config.auto_engage,
+            want_engaged: params.auto_engage,
             clutch_pressed: false,
             reset_pending_until_s: None,
-            q: q0,
-            qd: SVector::zeros(),
+            q: joints.q,
+            qd: joints.qd,
             stats: MasterStats::default(),
         })
     }
@@ -231,10 +205,16 @@ impl<const N: usize> MasterCore<N> {
         &self.link
     }
 
-    /// The external device link's monitor (`None` with the simulated device).
+    /// The device's link monitor (`None` for the simulated device).
     #[must_use]
     pub fn device_link(&self) -> Option<&LinkMonitor> {
-        self.plant.is_none().then_some(&self.device_link)
+        self.device.link()
+    }
+
+    /// The device's name: `sim` or `external`.
+    #[must_use]
+    pub fn device_kind(&self) -> &'static str {
+        self.device.kind()
     }
 
     /// The link worth reporting: the slave link, or the device link when that one is the
@@ -256,7 +236,7 @@ impl<const N: usize> MasterCore<N> {
     /// Operator distance travelled along the path, m.
     #[must_use]
     pub fn travelled_m(&self) -> f64 {
-        self.operator.as_ref().map_or(0.0, |o| o.travelled_m)
+        self.device.travelled_m()
     }
 
     /// One control cycle. Never allocates.
@@ -305,32 +285,18 @@ impl<const N: usize> MasterCore<N> {
             _ if input.slave_gone => LinkStatus::Lost,
             other => other,
         };
-        let mut non_finite = false;
-        let mut device_fresh = true;
-        let device_link = if self.plant.is_some() {
-            LinkStatus::Ok
-        } else {
-            if input.device_is_new {
-                let (seq, sent_ns) = input.device_seq_sent;
-                self.device_link.feed(input.device_arrival_s, seq, sent_ns);
+        let sensed = self.device.sense(input.now_s);
+        let non_finite = sensed.bad_reading;
+        let (device_link, device_fresh) = match &sensed.link {
+            Some(device_check) => {
+                self.stats.hold.note_link(device_check);
+                (device_check.status, device_check.fresh)
             }
-            if let Some((q, qd)) = input.device {
-                if q.len() == N && qd.len() == N {
-                    self.q = SVector::from_column_slice(q.as_slice());
-                    self.qd = SVector::from_column_slice(qd.as_slice());
-                } else {
-                    non_finite = true;
-                }
-            }
-            let device_check = self.device_link.check(input.now_s);
-            self.stats.hold.note_link(&device_check);
-            device_fresh = device_check.fresh;
-            device_check.status
+            None => (LinkStatus::Ok, true),
         };
-        if let Some(p) = &self.plant {
-            self.q = p.state.q;
-            self.qd = p.state.qd;
-        }
+        let joints = self.device.joints();
+        self.q = joints.q;
+        self.qd = joints.qd;
         // The machine looks at the worse of the two links.
         let machine_link = match (link, device_link) {
             (LinkStatus::Ok, LinkStatus::Ok) => LinkStatus::Ok,
@@ -423,22 +389,22 @@ impl<const N: usize> MasterCore<N> {
                 self.stats.teleop_area.record(a);
             }
         }
-        // Simulated operator and plant.
-        let mut x_ref_task = self.registration.point_to_task(&ee);
-        let mut f_h = Vector2::zeros();
-        if let (Some(op), Some(plant)) = (self.operator.as_mut(), self.plant.as_mut()) {
-            // The operator keeps moving the master while the clutch is pressed (that is what
-            // a clutch is for: reposition the master, the slave stays).
-            let moving = state == TeleopState::Enabled;
-            let (x_ref, v_ref) = op.reference(moving, self.dt_s);
-            x_ref_task = x_ref;
-            let x_ref_m = self.registration.point_to_master(&x_ref);
-            let v_ref_m = self.registration.vector_to_master(&v_ref);
-            f_h = op.force(&x_ref_m, &v_ref_m, &ee, &xd);
-            self.stats.work_j += f_h.dot(&xd) * self.dt_s;
-            if plant.step(&tau, &f_h, self.dt_s).is_err() {
-                self.stats.control_errors += 1;
-            }
+        // The device: the torques for one period (the simulated operator's hand acts here).
+        let actuated = self.device.actuate(&MasterActuation {
+            tau,
+            state,
+            ee,
+            ee_velocity: xd,
+            dt_s: self.dt_s,
+            now_unix_ns: sent_ns,
+        });
+        let f_h = actuated.hand_force;
+        let x_ref_task = actuated
+            .reference
+            .unwrap_or_else(|| self.registration.point_to_task(&ee));
+        self.stats.work_j += f_h.dot(&xd) * self.dt_s;
+        if actuated.failed {
+            self.stats.control_errors += 1;
         }
         // Setpoint in the task frame, through the clutch.
         let mapped = self.registration.point_to_task(&ee);
@@ -489,7 +455,12 @@ impl<const N: usize> MasterCore<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use control::{OperatorGains, Path};
+
+    /// The paper's master on the W path with the defaults of the station.
+    fn paper_master() -> MasterCore<4> {
+        let params = crate::pair::master_params(1000, NullSpaceMode::Tmi);
+        crate::pair::paper_master(&params, control::Path::w_path()).unwrap()
+    }
 
     fn slave_state(state: protocol::TeleopState) -> SlaveState {
         let s = control::paper::slave();
@@ -504,14 +475,7 @@ mod tests {
     }
 
     fn core() -> MasterCore<4> {
-        let op = PacedOperator::new(Path::w_path(), OperatorGains::paper());
-        MasterCore::new(
-            &MasterConfig::default(),
-            control::paper::master(),
-            SVector::from(control::paper::MASTER_Q0),
-            Some(op),
-        )
-        .unwrap()
+        paper_master()
     }
 
     /// Steps `core` from tick `k0` for `n` ticks at 1 kHz with a fresh slave state in `slave`
@@ -560,7 +524,7 @@ mod tests {
         assert_eq!(out.state, TeleopState::Fault);
         assert!(out.peer_fault);
         let tr = out.transition.unwrap();
-        assert_eq!(tr.reason, teleop::machine::TransitionReason::PeerFault);
+        assert_eq!(tr.reason, crate::machine::TransitionReason::PeerFault);
         assert_eq!(tr.reason.as_str(), "peer_fault");
         // The setpoint tells the slave the master is not engaged.
         assert!(!out.setpoint.engaged);
@@ -649,15 +613,7 @@ mod tests {
 
     #[test]
     fn engages_follows_and_holds_on_stale_slave() {
-        let config = MasterConfig::default();
-        let op = PacedOperator::new(Path::w_path(), OperatorGains::paper());
-        let mut core = MasterCore::new(
-            &config,
-            control::paper::master(),
-            SVector::from(control::paper::MASTER_Q0),
-            Some(op),
-        )
-        .unwrap();
+        let mut core = paper_master();
         let mut state = TeleopState::Disabled;
         for k in 0..1000 {
             let t = k as f64 * 1e-3;
