@@ -7,11 +7,11 @@
 //! The binaries are found next to the running test executable (`target/<profile>/`). Cargo
 //! builds them before the tests under `cargo test --workspace` (the way CI runs). When they
 //! are missing (e.g. `cargo test -p integration-tests` on a clean tree) [`bin`] runs `cargo
-//! build -p master-station -p slave-station` once in the same profile. It does not do so when
-//! they exist, because a build with another package selection can unify features differently
-//! and rebuild the whole dependency tree; so after editing a station, run the tests with
-//! `--workspace` (or build the stations first). Set `STATION_BIN_DIR` to use binaries from
-//! elsewhere.
+//! build -p master-station -p slave-station -p teleop-ctl` once in the same profile. It does
+//! not do so when they exist, because a build with another package selection can unify
+//! features differently and rebuild the whole dependency tree; so after editing a station,
+//! run the tests with `--workspace` (or build the stations first). Set `STATION_BIN_DIR` to
+//! use binaries from elsewhere.
 
 mod analysis;
 mod diagnose;
@@ -67,7 +67,16 @@ fn ensure_built(dir: &Path) -> Result<()> {
         .to_owned();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-q", "-p", "master-station", "-p", "slave-station"]);
+    cmd.args([
+        "build",
+        "-q",
+        "-p",
+        "master-station",
+        "-p",
+        "slave-station",
+        "-p",
+        "teleop-ctl",
+    ]);
     match profile.as_str() {
         "debug" => {}
         "release" => {
