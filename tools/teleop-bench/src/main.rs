@@ -1,11 +1,19 @@
 //! `teleop-bench`: the stations' setpoint -> slave-state round trip against a bare Zenoh
-//! ping-pong with the same QoS, payload sizes, rate and endpoints, in one run on one machine.
+//! ping-pong with the same QoS, payload sizes, rate and endpoints, in one run on one machine
+//! (see the crate's README).
 //!
 //! ```sh
 //! cargo build --release --workspace --bins
-//! cargo run --release -p integration-tests --bin teleop-bench -- --duration 10 --runs 3 \
+//! cargo run --release -p teleop-bench -- --duration 10 --runs 3 \
 //!     --out target/bench/teleop-bench.json
 //! ```
+//!
+//! It is a measurement, not a test and not a tool for a real rig: it only starts and measures
+//! its own processes (the bare ping and pong, the real station binaries) on 127.0.0.1 with
+//! free ports, each of which stops by itself. It must not run two phases at once, and must
+//! not write anywhere but its temporary directory, `--keep` and `--out` (the stations'
+//! configurations for each variant are written there). It reports whether each target is
+//! met; a missed target is not an error.
 //!
 //! Each run has three phases, one after the other (never concurrently: the machine has two
 //! cores):

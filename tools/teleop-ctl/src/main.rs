@@ -1,6 +1,10 @@
-//! `teleop-ctl`: the operator console of a rig. Sends one [`OperatorCommand`] to the stations
-//! (`teleop/<rig>/operator/command`, which both the master and the slave subscribe) or watches
-//! both stations' states.
+//! `teleop-ctl`: the operator console of a rig (see the crate's README). Sends one
+//! [`OperatorCommand`] to the stations (`teleop/<rig>/operator/command`, which both the master
+//! and the slave subscribe) or watches both stations' states.
+//!
+//! It is a console, not a station: it must never publish setpoints, states, heartbeats or link
+//! health, never declare a liveliness token, and never repeat a command: a command is put once,
+//! or not at all when no station subscribes to it. `watch` only subscribes.
 //!
 //! ```text
 //! teleop-ctl --connect tcp/127.0.0.1:7447 engage
