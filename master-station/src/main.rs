@@ -17,8 +17,8 @@
 //! `teleop/<rig>/master/device/torque` (`DeviceTorque`, `enabled = true` only while ALIGNING or
 //! ENABLED; `false` means apply nothing).
 //!
-//! Operator commands (`teleop/<rig>/operator/command`) come from the `teleop-ctl` console (the
-//! package's second binary) or any other publisher; a slave reporting FAULT latches this
+//! Operator commands (`teleop/<rig>/operator/command`) come from the `teleop-ctl` console
+//! (`tools/teleop-ctl`) or any other publisher; a slave reporting FAULT latches this
 //! station in FAULT (`peer_fault`, see `core.rs`).
 
 mod config;
