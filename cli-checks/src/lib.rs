@@ -10,6 +10,9 @@
 //! station.assert_help_lists(&["--controller"]);
 //! station.assert_default_config_loads_and_typos_fail();
 //! ```
+//!
+//! What this crate must not do: depend on anything (as a dev-dependency of both stations, a
+//! dependency here would change their feature resolution).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -16,6 +16,10 @@
 //! - [`plant`]: RK4 plants with hard stops; [`registration`]: master-to-task mapping.
 //! - [`path`]: reference paths (the W path, CSV text); [`operator`]: the simulated operator,
 //!   a PD hand on a reference moving along a path (one force law for studies and stations).
+//!
+//! What this crate must not do: read a clock or a file, talk to a network, depend on the
+//! stations' crates, or allocate in a per-step function. Robots and parameters come in as
+//! data; time comes in as numbers.
 
 pub mod dynamics;
 pub mod kinematics;

@@ -85,6 +85,10 @@
 //!   [`DecodeError::UnsupportedVersion`], never half-understood.
 //! - A failing golden vector in `tests/wire_format.rs` means such a
 //!   migration is genuinely required, not that the vector needs updating.
+//!
+//! What this crate must not do: depend on the control math, a runtime or a network library
+//! (it is the contract between processes, readable by any tool), accept a message it cannot
+//! validate, or change a byte of an existing message without a version bump.
 
 mod codec;
 mod joints;

@@ -12,6 +12,10 @@
 //! features differently and rebuild the whole dependency tree; so after editing a station,
 //! run the tests with `--workspace` (or build the stations first). Set `STATION_BIN_DIR` to
 //! use binaries from elsewhere.
+//!
+//! What this crate must not do: reach into the stations' internals (it runs the real binaries
+//! and reads what they publish, record and summarise), or assert on the machine's timing luck:
+//! waits are on conditions, margins hold on a noisy host.
 
 mod analysis;
 mod diagnose;
