@@ -174,16 +174,10 @@ impl PacedOperator {
         }
     }
 
-    /// The hand force on the master (all arguments in the master frame): [`OperatorGains::hand_force`].
+    /// The gains, speed included (the force law is [`OperatorGains::hand_force`]).
     #[must_use]
-    pub fn force(
-        &self,
-        x_ref: &Vector2<f64>,
-        v_ref: &Vector2<f64>,
-        x: &Vector2<f64>,
-        xd: &Vector2<f64>,
-    ) -> Vector2<f64> {
-        self.operator.gains.hand_force(x_ref, v_ref, x, xd)
+    pub fn gains(&self) -> &OperatorGains {
+        &self.operator.gains
     }
 }
 

@@ -158,16 +158,24 @@ fn joint_vec<const N: usize>(v: &SVector<f64, N>) -> JointVec {
     JointVec::from_slice(v.as_slice()).unwrap_or_default()
 }
 
-/// The master's device as a driver over Zenoh (see the module documentation).
-pub struct ExternalMasterDevice<const N: usize> {
+/// An external device: the master's device ([`MasterDevice`]: torques out as `DeviceTorque`)
+/// or the slave's robot ([`SlaveRobot`]: targets out as `JointCommand`), as a driver over
+/// Zenoh (see the module documentation).
+pub struct ExternalDevice<const N: usize> {
     input: JointInput<N>,
     seq: u64,
 }
 
-impl<const N: usize> ExternalMasterDevice<N> {
-    /// Subscribes to the driver's joint states and starts the torque publisher. Until the
-    /// first joint state arrives the joints are assumed at `assumed` (the link is stale then,
-    /// so nothing moves).
+/// The master's device as a driver over Zenoh.
+pub type ExternalMasterDevice<const N: usize> = ExternalDevice<N>;
+
+/// The slave's robot as a driver over Zenoh.
+pub type ExternalSlaveRobot<const N: usize> = ExternalDevice<N>;
+
+impl<const N: usize> ExternalDevice<N> {
+    /// Subscribes to the driver's joint states on `topics.joint_state` and starts the
+    /// publisher of its commands on `topics.command`. Until the first joint state arrives the
+    /// joints are assumed at `assumed` (the link is stale then, so nothing moves).
     pub async fn declare(
         session: &Session,
         topics: DeviceTopics<'_>,
@@ -177,9 +185,14 @@ impl<const N: usize> ExternalMasterDevice<N> {
         let (input, link) = JointInput::declare(session, topics, rule, assumed).await?;
         Ok((Self { input, seq: 0 }, link))
     }
+
+    fn next_seq(&mut self) -> u64 {
+        self.seq += 1;
+        self.seq
+    }
 }
 
-impl<const N: usize> MasterDevice<N> for ExternalMasterDevice<N> {
+impl<const N: usize> MasterDevice<N> for ExternalDevice<N> {
     fn sense(&mut self, now_s: f64) -> Sensed {
         self.input.sense(now_s)
     }
@@ -189,9 +202,8 @@ impl<const N: usize> MasterDevice<N> for ExternalMasterDevice<N> {
     }
 
     fn actuate(&mut self, act: &MasterActuation<N>) -> MasterActuated {
-        self.seq += 1;
         let torque = DeviceTorque {
-            seq: self.seq,
+            seq: self.next_seq(),
             sent_ns: act.now_unix_ns,
             tau_nm: joint_vec(&act.tau),
             enabled: act.state.is_moving(),
@@ -209,28 +221,7 @@ impl<const N: usize> MasterDevice<N> for ExternalMasterDevice<N> {
     }
 }
 
-/// The slave's robot as a driver over Zenoh (see the module documentation).
-pub struct ExternalSlaveRobot<const N: usize> {
-    input: JointInput<N>,
-    seq: u64,
-}
-
-impl<const N: usize> ExternalSlaveRobot<N> {
-    /// Subscribes to the driver's joint states and starts the command publisher. Until the
-    /// first joint state arrives the joints are assumed at `assumed` (the link is stale then,
-    /// so nothing moves).
-    pub async fn declare(
-        session: &Session,
-        topics: DeviceTopics<'_>,
-        rule: LinkRule,
-        assumed: SVector<f64, N>,
-    ) -> Result<(Self, DeviceLink), String> {
-        let (input, link) = JointInput::declare(session, topics, rule, assumed).await?;
-        Ok((Self { input, seq: 0 }, link))
-    }
-}
-
-impl<const N: usize> SlaveRobot<N> for ExternalSlaveRobot<N> {
+impl<const N: usize> SlaveRobot<N> for ExternalDevice<N> {
     fn sense(&mut self, now_s: f64) -> Sensed {
         self.input.sense(now_s)
     }
@@ -240,9 +231,8 @@ impl<const N: usize> SlaveRobot<N> for ExternalSlaveRobot<N> {
     }
 
     fn command(&mut self, target: &teleop::device::JointTarget<N>) -> RobotEvents {
-        self.seq += 1;
         let command = JointCommand {
-            seq: self.seq,
+            seq: self.next_seq(),
             sent_ns: target.now_unix_ns,
             q_rad: joint_vec(&target.q),
             qd_radps: joint_vec(&target.qd),

@@ -31,6 +31,15 @@ pub struct Joints<const N: usize> {
     pub qd: SVector<f64, N>,
 }
 
+impl<const N: usize> From<&TorquePlant<N>> for Joints<N> {
+    fn from(plant: &TorquePlant<N>) -> Self {
+        Self {
+            q: plant.state.q,
+            qd: plant.state.qd,
+        }
+    }
+}
+
 impl<const N: usize> Joints<N> {
     /// At `q`, at rest.
     #[must_use]
@@ -83,8 +92,11 @@ pub struct MasterActuated {
 
 /// The master's device: the thing the operator holds.
 pub trait MasterDevice<const N: usize>: Send {
-    /// Takes in what arrived since the previous tick (`now_s`: monotonic s).
-    fn sense(&mut self, now_s: f64) -> Sensed;
+    /// Takes in what arrived since the previous tick (`now_s`: monotonic s); a simulated
+    /// device has nothing to take in.
+    fn sense(&mut self, _now_s: f64) -> Sensed {
+        Sensed::default()
+    }
     /// The joints as last measured.
     fn joints(&self) -> Joints<N>;
     /// One period of torques.
@@ -150,15 +162,8 @@ impl<const N: usize> SimMasterDevice<N> {
 }
 
 impl<const N: usize> MasterDevice<N> for SimMasterDevice<N> {
-    fn sense(&mut self, _now_s: f64) -> Sensed {
-        Sensed::default()
-    }
-
     fn joints(&self) -> Joints<N> {
-        Joints {
-            q: self.plant.state.q,
-            qd: self.plant.state.qd,
-        }
+        Joints::from(&self.plant)
     }
 
     fn actuate(&mut self, act: &MasterActuation<N>) -> MasterActuated {
@@ -170,7 +175,8 @@ impl<const N: usize> MasterDevice<N> for SimMasterDevice<N> {
         let v_ref_m = self.registration.vector_to_master(&v_ref);
         let f_h = self
             .operator
-            .force(&x_ref_m, &v_ref_m, &act.ee, &act.ee_velocity);
+            .gains()
+            .hand_force(&x_ref_m, &v_ref_m, &act.ee, &act.ee_velocity);
         let failed = self.plant.step(&act.tau, &f_h, act.dt_s).is_err();
         MasterActuated {
             hand_force: f_h,
@@ -214,8 +220,11 @@ pub struct RobotEvents {
 
 /// The slave's robot.
 pub trait SlaveRobot<const N: usize>: Send {
-    /// Takes in what arrived since the previous tick (`now_s`: monotonic s).
-    fn sense(&mut self, now_s: f64) -> Sensed;
+    /// Takes in what arrived since the previous tick (`now_s`: monotonic s); a simulated
+    /// robot has nothing to take in.
+    fn sense(&mut self, _now_s: f64) -> Sensed {
+        Sensed::default()
+    }
     /// The joints as last measured.
     fn joints(&self) -> Joints<N>;
     /// One period towards `target`.
@@ -251,15 +260,8 @@ impl<const N: usize> SimSlaveRobot<N> {
 }
 
 impl<const N: usize> SlaveRobot<N> for SimSlaveRobot<N> {
-    fn sense(&mut self, _now_s: f64) -> Sensed {
-        Sensed::default()
-    }
-
     fn joints(&self) -> Joints<N> {
-        Joints {
-            q: self.plant.state.q,
-            qd: self.plant.state.qd,
-        }
+        Joints::from(&self.plant)
     }
 
     fn command(&mut self, target: &JointTarget<N>) -> RobotEvents {

@@ -200,6 +200,27 @@ impl LinkStatus {
     pub const fn is_ok(self) -> bool {
         matches!(self, Self::Ok)
     }
+
+    /// A link that is not ok is lost when the peer's liveliness token is gone (`peer_gone`).
+    #[must_use]
+    pub const fn or_lost_if(self, peer_gone: bool) -> Self {
+        match self {
+            Self::Ok => Self::Ok,
+            _ if peer_gone => Self::Lost,
+            other => other,
+        }
+    }
+
+    /// The worse of two links' statuses (lost over stale over ok): what a state machine that
+    /// depends on both must see.
+    #[must_use]
+    pub const fn worse(self, other: Self) -> Self {
+        match (self, other) {
+            (Self::Ok, Self::Ok) => Self::Ok,
+            (Self::Lost, _) | (_, Self::Lost) => Self::Lost,
+            _ => Self::Stale,
+        }
+    }
 }
 
 /// Tolerances of the state machine (a station's `[teleop]` config table).

@@ -280,11 +280,7 @@ impl<const N: usize> MasterCore<N> {
             .note_delivery_excess(input.now_s, input.slave_delivery_excess_s);
         let check = self.link.check(input.now_s);
         self.stats.hold.note_link(&check);
-        let link = match check.status {
-            LinkStatus::Ok => LinkStatus::Ok,
-            _ if input.slave_gone => LinkStatus::Lost,
-            other => other,
-        };
+        let link = check.status.or_lost_if(input.slave_gone);
         let sensed = self.device.sense(input.now_s);
         let non_finite = sensed.bad_reading;
         let (device_link, device_fresh) = match &sensed.link {
@@ -298,11 +294,7 @@ impl<const N: usize> MasterCore<N> {
         self.q = joints.q;
         self.qd = joints.qd;
         // The machine looks at the worse of the two links.
-        let machine_link = match (link, device_link) {
-            (LinkStatus::Ok, LinkStatus::Ok) => LinkStatus::Ok,
-            (LinkStatus::Lost, _) | (_, LinkStatus::Lost) => LinkStatus::Lost,
-            _ => LinkStatus::Stale,
-        };
+        let machine_link = link.worse(device_link);
         let slave_fresh = input.slave.filter(|_| link.is_ok());
         let slave_enabled = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Enabled);
         let peer_fault = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Fault);

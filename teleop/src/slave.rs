@@ -263,11 +263,7 @@ impl SlaveCore {
             self.realign = enabled && d > cfg.align_tolerance_m && d <= cfg.tracking_fault_m;
             self.catching_up = d <= cfg.align_tolerance_m;
         }
-        let setpoint_link = match check.status {
-            LinkStatus::Ok => LinkStatus::Ok,
-            _ if input.master_gone => LinkStatus::Lost,
-            other => other,
-        };
+        let setpoint_link = check.status.or_lost_if(input.master_gone);
         // The robot's own link, for a robot on the far side of one: the machine looks at the
         // worse of the two, and a robot coasting (no fresh joint state) is not moved on.
         let sensed = self.device.sense(input.now_s);
@@ -278,11 +274,7 @@ impl SlaveCore {
             }
             None => (LinkStatus::Ok, true),
         };
-        let link = match (setpoint_link, robot_link) {
-            (LinkStatus::Ok, LinkStatus::Ok) => LinkStatus::Ok,
-            (LinkStatus::Lost, _) | (_, LinkStatus::Lost) => LinkStatus::Lost,
-            _ => LinkStatus::Stale,
-        };
+        let link = setpoint_link.worse(robot_link);
         let q = self.device.joints().q;
         let ee = self.robot.forward(&q);
         let sp = input.setpoint;
