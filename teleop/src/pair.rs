@@ -5,7 +5,7 @@
 
 use control::nalgebra::{SVector, Vector2};
 use control::{JointPd, NullSpaceMode, OperatorGains, PacedOperator, Path, Registration};
-use protocol::{Setpoint, SlaveState};
+use protocol::SlaveState;
 
 use crate::device::{SimDeviceError, SimMasterDevice, SimSlaveRobot};
 use crate::link::LinkRuleSettings;
@@ -103,7 +103,6 @@ pub struct LoopbackPair<const N: usize> {
     dt_s: f64,
     tick: u64,
     state: Option<SlaveState>,
-    setpoint: Option<Setpoint>,
 }
 
 impl<const N: usize> LoopbackPair<N> {
@@ -116,7 +115,6 @@ impl<const N: usize> LoopbackPair<N> {
             dt_s: 1.0 / f64::from(rate_hz),
             tick: 0,
             state: None,
-            setpoint: None,
         }
     }
 
@@ -133,17 +131,9 @@ impl<const N: usize> LoopbackPair<N> {
             ..MasterInput::default()
         };
         let master = self.master.step(t, &input, now_ns);
-        self.setpoint = Some(master.setpoint);
         let input = SlaveInput {
-            setpoint: self.setpoint,
-            setpoint_is_new: true,
-            arrival_s: t,
-            now_s: t,
-            master_gone: false,
-            fault_reset: false,
-            disengage: false,
-            delivery_excess_s: 0.0,
             now_unix_ns: now_ns,
+            ..SlaveInput::at(t, master.setpoint, true)
         };
         let slave = self.slave.step(t, &input);
         self.slave.last_applied_seq = master.setpoint.seq;

@@ -31,7 +31,7 @@ pub struct SlaveParams {
 }
 
 /// What the control thread hands to [`SlaveCore::step`] on one tick.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct SlaveInput {
     /// The newest valid setpoint, if one was ever received.
     pub setpoint: Option<Setpoint>,
@@ -51,6 +51,21 @@ pub struct SlaveInput {
     pub delivery_excess_s: f64,
     /// Now, ns since the UNIX epoch (the stamp of a command to an external robot).
     pub now_unix_ns: u64,
+}
+
+impl SlaveInput {
+    /// A tick at `t_s` (monotonic s) with `setpoint`, arrived on this tick if `is_new`;
+    /// nothing else happened.
+    #[must_use]
+    pub fn at(t_s: f64, setpoint: Setpoint, is_new: bool) -> Self {
+        Self {
+            setpoint: Some(setpoint),
+            setpoint_is_new: is_new,
+            arrival_s: t_s,
+            now_s: t_s,
+            ..Self::default()
+        }
+    }
 }
 
 /// What one step produced.
@@ -512,18 +527,7 @@ mod tests {
         let mut out = None;
         for k in k0..k0 + n {
             let t = k as f64 * 1e-3;
-            let input = SlaveInput {
-                setpoint: Some(sp(k as u64 + 1, x)),
-                setpoint_is_new: fresh,
-                arrival_s: t,
-                now_s: t,
-                master_gone: false,
-                fault_reset: false,
-                disengage: false,
-                delivery_excess_s: 0.0,
-                now_unix_ns: 0,
-            };
-            out = Some(core.step(t, &input));
+            out = Some(core.step(t, &SlaveInput::at(t, sp(k as u64 + 1, x), fresh)));
         }
         out.unwrap()
     }
@@ -583,21 +587,11 @@ mod tests {
         sent_ms: f64,
     ) -> SlaveOutput {
         let t = k as f64 * 1e-3;
-        let input = SlaveInput {
-            setpoint: Some(Setpoint {
-                sent_ns: (sent_ms * 1e6) as u64,
-                ..sp(seq, x)
-            }),
-            setpoint_is_new: new,
-            arrival_s: t,
-            now_s: t,
-            master_gone: false,
-            fault_reset: false,
-            disengage: false,
-            delivery_excess_s: 0.0,
-            now_unix_ns: 0,
+        let setpoint = Setpoint {
+            sent_ns: (sent_ms * 1e6) as u64,
+            ..sp(seq, x)
         };
-        core.step(t, &input)
+        core.step(t, &SlaveInput::at(t, setpoint, new))
     }
 
     /// Enabled and settled at `x` after `k` ticks; returns the next tick and sequence number.
