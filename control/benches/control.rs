@@ -3,8 +3,9 @@
 #![allow(missing_docs)]
 
 use control::nalgebra::SVector;
-use control::{MasterController, MasterGains, NullSpaceMode, Registration, paper, tmi};
+use control::{MasterController, MasterGains, Registration, paper, tmi};
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use protocol::NullSpaceLaw;
 
 fn bench(c: &mut Criterion) {
     let master = paper::master();
@@ -31,12 +32,12 @@ fn bench(c: &mut Criterion) {
         b.iter(|| master.ellipsoid(black_box(&q), kp))
     });
 
-    let ctl = MasterController::new(master, MasterGains::paper(), reg, NullSpaceMode::Tmi);
+    let ctl = MasterController::new(master, MasterGains::paper(), reg, NullSpaceLaw::Tmi);
     let qd = SVector::<f64, 4>::new(0.05, -0.02, 0.08, 0.01);
     c.bench_function("master_control_step_tmi", |b| {
         b.iter(|| ctl.compute(black_box(&q), black_box(&qd), Some(black_box(&slave_me))))
     });
-    let ctl_y = MasterController::new(master, MasterGains::paper(), reg, NullSpaceMode::Yoshikawa);
+    let ctl_y = MasterController::new(master, MasterGains::paper(), reg, NullSpaceLaw::Yoshikawa);
     c.bench_function("master_control_step_yoshikawa", |b| {
         b.iter(|| ctl_y.compute(black_box(&q), black_box(&qd), Some(black_box(&slave_me))))
     });

@@ -35,7 +35,7 @@ pub mod slave;
 pub mod spd;
 
 pub use manipulability::{Ellipsoid, Tmi, tmi};
-pub use master::{ControlError, MasterController, MasterGains, MasterOutput, NullSpaceMode};
+pub use master::{ControlError, MasterController, MasterGains, MasterOutput};
 pub use model::{ModelError, PlanarRobot, RobotSpec, paper};
 pub use operator::{Operator, OperatorGains, PacedOperator, Traversal};
 pub use path::{Path, PathError};

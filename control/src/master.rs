@@ -20,29 +20,7 @@ use crate::manipulability::{DEFAULT_C1, Ellipsoid, tmi};
 use crate::model::PlanarRobot;
 use crate::registration::Registration;
 use crate::spd;
-
-/// What the null-space controller optimises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum NullSpaceMode {
-    /// Minimise the teleoperation manipulability index: `tau_N = -alpha d nu/dq`.
-    Tmi,
-    /// Maximise the master's own Yoshikawa index: `tau_N = +alpha d mu/dq`.
-    Yoshikawa,
-    /// No secondary objective (only the null-space damping acts).
-    Off,
-}
-
-impl NullSpaceMode {
-    /// Lower-case name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Tmi => "tmi",
-            Self::Yoshikawa => "yoshikawa",
-            Self::Off => "off",
-        }
-    }
-}
+use protocol::NullSpaceLaw;
 
 /// Gains of the master controller.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -174,7 +152,7 @@ pub struct MasterController<const N: usize> {
     /// Master-to-task registration.
     pub registration: Registration,
     /// Null-space objective.
-    pub mode: NullSpaceMode,
+    pub mode: NullSpaceLaw,
 }
 
 impl<const N: usize> MasterController<N> {
@@ -183,7 +161,7 @@ impl<const N: usize> MasterController<N> {
         robot: PlanarRobot<N>,
         gains: MasterGains,
         registration: Registration,
-        mode: NullSpaceMode,
+        mode: NullSpaceLaw,
     ) -> Self {
         Self {
             robot,
@@ -289,8 +267,8 @@ impl<const N: usize> MasterController<N> {
             .map(|s| spd::ellipse_area(&spd::teleop_ellipse(s, &master_me_task)));
 
         let (tau_objective, active) = match (self.mode, &t) {
-            (NullSpaceMode::Tmi, Some(t)) => (-t.gradient * g.alpha_tmi_nm, true),
-            (NullSpaceMode::Yoshikawa, _) => (grad_mu * g.alpha_yoshikawa, true),
+            (NullSpaceLaw::Tmi, Some(t)) => (-t.gradient * g.alpha_tmi_nm, true),
+            (NullSpaceLaw::Yoshikawa, _) => (grad_mu * g.alpha_yoshikawa, true),
             _ => (SVector::<f64, N>::zeros(), false),
         };
         let tau0 = tau_objective + self.limit_avoidance(q) - qd * g.null_damping_nms_per_rad;
@@ -326,7 +304,7 @@ mod tests {
             robot,
             MasterGains::paper(),
             Registration::identity(),
-            NullSpaceMode::Tmi,
+            NullSpaceLaw::Tmi,
         );
         let q = SVector::from(paper::MASTER_Q0);
         let qd = SVector::<f64, 4>::new(0.1, -0.2, 0.3, 0.05);
@@ -349,7 +327,7 @@ mod tests {
             robot,
             gains,
             Registration::identity(),
-            NullSpaceMode::Yoshikawa,
+            NullSpaceLaw::Yoshikawa,
         );
         let q = SVector::<f64, 4>::new(0.1, 0.8, 0.2, 0.3);
         let qd = SVector::<f64, 4>::new(0.3, -0.4, 0.9, -0.2);
@@ -372,7 +350,7 @@ mod tests {
             robot,
             MasterGains::paper(),
             Registration::identity(),
-            NullSpaceMode::Tmi,
+            NullSpaceLaw::Tmi,
         );
         // Far from every limit, so the limit barrier is silent too.
         let q = SVector::<f64, 4>::new(0.3, 0.9, 0.4, 0.5);
@@ -389,7 +367,7 @@ mod tests {
             paper::master(),
             MasterGains::paper(),
             Registration::identity(),
-            NullSpaceMode::Tmi,
+            NullSpaceLaw::Tmi,
         );
         let mut q = SVector::from(paper::MASTER_Q0);
         q[2] = f64::NAN;

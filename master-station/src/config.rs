@@ -9,7 +9,9 @@ use station_runtime::rt::RtSettings;
 use teleop::link::{LinkRule, LinkRuleSettings};
 use teleop::machine::TeleopConfig;
 
-/// Which master and null-space law.
+/// Which master and which null-space law (`--controller`): the redundant master with the TMI
+/// or the Yoshikawa law, or the 2-DoF "Rehab" master (whose law is
+/// [`protocol::NullSpaceLaw::None`]: it has no null space).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
@@ -214,10 +216,10 @@ impl MasterConfig {
             auto_engage: self.auto_engage,
             registration: self.registration(),
             law: match self.mode {
-                Mode::Tmi => control::NullSpaceMode::Tmi,
-                Mode::Yoshikawa => control::NullSpaceMode::Yoshikawa,
-                // The rehab master is a 2-DoF robot: no null space.
-                Mode::Rehab => control::NullSpaceMode::Off,
+                Mode::Tmi => protocol::NullSpaceLaw::Tmi,
+                Mode::Yoshikawa => protocol::NullSpaceLaw::Yoshikawa,
+                // "rehab" is a robot, not a law: the 2-DoF master has no null space.
+                Mode::Rehab => protocol::NullSpaceLaw::None,
             },
         }
     }

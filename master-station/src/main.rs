@@ -615,7 +615,7 @@ async fn run<const N: usize>(
                         OperatorCommand::ClutchPress => input.clutch_press = true,
                         OperatorCommand::ClutchRelease => input.clutch_release = true,
                         OperatorCommand::ResetFault => input.fault_reset = true,
-                        OperatorCommand::SetNullSpaceMode(m) => input.set_mode = Some(m),
+                        OperatorCommand::SetNullSpaceLaw(m) => input.set_mode = Some(m),
                     }
                 }
                 input.slave_delivery_excess_s = rt_counters.take_delivery_excess_ns() as f64 * 1e-9;

@@ -73,7 +73,7 @@
 //! # Versioning policy
 //!
 //! - Appending a variant at the end of an enum ([`TeleopState`],
-//!   [`FaultReason`], [`NullSpaceMode`], [`OperatorCommand`], ...) or
+//!   [`FaultReason`], [`NullSpaceLaw`], [`OperatorCommand`], ...) or
 //!   appending a new [`MessageKind`] with a new tag keeps the version: old
 //!   messages keep their exact bytes, and an old peer rejects the new value
 //!   as [`DecodeError::Malformed`] / [`DecodeError::UnknownKind`] instead
@@ -102,7 +102,7 @@ pub use crate::codec::{
 };
 pub use crate::joints::{CapacityError, JointVec};
 pub use crate::messages::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth,
-    NullSpaceMode, OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth, NullSpaceLaw,
+    OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
 };
 pub use crate::spd::{Spd2, SpdError};

@@ -149,28 +149,33 @@ named_enum!(StationRole, "station role", {
     Slave => "slave",
 });
 
-/// How the redundant master uses its null space.
+/// The null-space law of a redundant master: what its null-space controller optimises. The one
+/// law enum of the project: the controller (`control::MasterController`), the stations'
+/// configuration and the operator command all use it.
 ///
 /// ```
-/// assert_eq!("tmi".parse::<protocol::NullSpaceMode>(), Ok(protocol::NullSpaceMode::Tmi));
+/// assert_eq!("tmi".parse::<protocol::NullSpaceLaw>(), Ok(protocol::NullSpaceLaw::Tmi));
+/// assert_eq!(protocol::NullSpaceLaw::None.as_str(), "none");
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum NullSpaceMode {
-    /// Teleoperation manipulability index: match the master's ellipsoid to
-    /// the slave's.
+pub enum NullSpaceLaw {
+    /// Minimise the teleoperation manipulability index (match the master's ellipsoid to the
+    /// slave's): `tau_N = -alpha d nu/dq`.
     #[default]
     Tmi,
-    /// Maximise the master's own (Yoshikawa) manipulability.
+    /// Maximise the master's own Yoshikawa index: `tau_N = +alpha d mu/dq`.
     Yoshikawa,
-    /// Rehabilitation mode.
-    Rehab,
+    /// No secondary objective: only the null-space damping acts (the law of a master without
+    /// redundancy, such as the 2-DoF "Rehab" master). Wire value 2, which protocol version 1
+    /// called "rehab".
+    None,
 }
 
-named_enum!(NullSpaceMode, "null-space mode", {
+named_enum!(NullSpaceLaw, "null-space law", {
     Tmi => "tmi",
     Yoshikawa => "yoshikawa",
-    Rehab => "rehab",
+    None => "none",
 });
 
 /// Master -> slave: the commanded end-effector motion in the task (= slave)
@@ -239,8 +244,8 @@ pub struct Heartbeat {
 /// change state or mode.
 ///
 /// ```
-/// use protocol::{NullSpaceMode, OperatorCommand};
-/// let c = OperatorCommand::SetNullSpaceMode(NullSpaceMode::Yoshikawa);
+/// use protocol::{NullSpaceLaw, OperatorCommand};
+/// let c = OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Yoshikawa);
 /// assert_ne!(c, OperatorCommand::Engage);
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -256,8 +261,8 @@ pub enum OperatorCommand {
     ClutchRelease,
     /// Clear a latched fault.
     ResetFault,
-    /// Change the master's null-space behaviour.
-    SetNullSpaceMode(NullSpaceMode),
+    /// Change the master's null-space law.
+    SetNullSpaceLaw(NullSpaceLaw),
 }
 
 /// External hardware driver -> station: measured joint state of a real (or

@@ -3,7 +3,7 @@
 //! variants at the end (and here), never reorder.
 
 use protocol::{
-    FaultReason, Heartbeat, Message, MessageKind, NullSpaceMode, OperatorCommand, StationRole,
+    FaultReason, Heartbeat, Message, MessageKind, NullSpaceLaw, OperatorCommand, StationRole,
     TeleopState, encode_to_vec,
 };
 
@@ -37,8 +37,10 @@ fn fault_reason_order_and_names_are_pinned() {
 fn small_enums_are_pinned() {
     let roles: Vec<&str> = StationRole::ALL.iter().map(|s| s.as_str()).collect();
     assert_eq!(roles, ["master", "slave"]);
-    let modes: Vec<&str> = NullSpaceMode::ALL.iter().map(|s| s.as_str()).collect();
-    assert_eq!(modes, ["tmi", "yoshikawa", "rehab"]);
+    // Wire value 2 was called "rehab" before it was named for what it does (its bytes are
+    // pinned in wire_format.rs).
+    let laws: Vec<&str> = NullSpaceLaw::ALL.iter().map(|s| s.as_str()).collect();
+    assert_eq!(laws, ["tmi", "yoshikawa", "none"]);
     let kinds: Vec<(u8, &str)> = MessageKind::ALL
         .iter()
         .map(|k| (k.tag(), k.as_str()))
@@ -84,8 +86,8 @@ fn wire_index_is_declaration_order() {
             );
         }
     }
-    for (i, &mode) in NullSpaceMode::ALL.iter().enumerate() {
-        let bytes = encode_to_vec(&OperatorCommand::SetNullSpaceMode(mode).into()).expect("valid");
+    for (i, &mode) in NullSpaceLaw::ALL.iter().enumerate() {
+        let bytes = encode_to_vec(&OperatorCommand::SetNullSpaceLaw(mode).into()).expect("valid");
         assert_eq!(bytes[2..], [5, u8::try_from(i).expect("small")]);
     }
 }
@@ -102,9 +104,9 @@ fn names_parse_back() {
     for r in StationRole::ALL {
         assert_eq!(r.as_str().parse::<StationRole>(), Ok(*r));
     }
-    for m in NullSpaceMode::ALL {
-        assert_eq!(m.as_str().parse::<NullSpaceMode>(), Ok(*m));
+    for m in NullSpaceLaw::ALL {
+        assert_eq!(m.as_str().parse::<NullSpaceLaw>(), Ok(*m));
     }
     assert!("Enabled".parse::<TeleopState>().is_err());
-    assert!("".parse::<NullSpaceMode>().is_err());
+    assert!("".parse::<NullSpaceLaw>().is_err());
 }

@@ -340,7 +340,7 @@ fn malformed_bodies_are_rejected() {
     let cases: &[(&str, &[u8], MessageKind)] = &[
         // OperatorCommand variant 6 does not exist.
         ("command variant", &[1, 4, 6], MessageKind::OperatorCommand),
-        // NullSpaceMode variant 3 does not exist.
+        // NullSpaceLaw variant 3 does not exist.
         (
             "null-space mode",
             &[1, 4, 5, 3],

@@ -6,7 +6,7 @@ mod common;
 use proptest::prelude::*;
 use protocol::{
     DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat, JointCommand,
-    JointVec, LinkHealth, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceMode, OperatorCommand,
+    JointVec, LinkHealth, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceLaw, OperatorCommand,
     Setpoint, SlaveState, Spd2, StationRole, TeleopState, decode, encode, encode_to_vec,
 };
 
@@ -111,7 +111,7 @@ fn command() -> impl Strategy<Value = OperatorCommand> {
         Just(OperatorCommand::ClutchPress),
         Just(OperatorCommand::ClutchRelease),
         Just(OperatorCommand::ResetFault),
-        prop::sample::select(NullSpaceMode::ALL).prop_map(OperatorCommand::SetNullSpaceMode),
+        prop::sample::select(NullSpaceLaw::ALL).prop_map(OperatorCommand::SetNullSpaceLaw),
     ]
 }
 

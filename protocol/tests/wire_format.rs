@@ -45,7 +45,7 @@ const VECTORS: &[(&str, &str)] = &[
     ("cmd_reset_fault", "010404"),
     ("cmd_mode_tmi", "01040500"),
     ("cmd_mode_yoshikawa", "01040501"),
-    ("cmd_mode_rehab", "01040502"),
+    ("cmd_law_none", "01040502"),
     (
         "device_joint_state",
         "0105e807959a97ece39fe7cb1704000000000000d03f000000000000e03f000000000000e8bf000000000000f03f0400000000000000000000000000000000000000000000c03f000000000000c0bf",

@@ -198,13 +198,14 @@ fn control_path_steady_state_allocates_nothing() {
 /// mode change, a clutch, a disengage and a re-engage: allocations only at construction.
 #[test]
 fn both_control_cores_steady_state_allocate_nothing() {
-    use control::{NullSpaceMode, Path};
+    use control::Path;
+    use protocol::NullSpaceLaw;
     use teleop::machine::TeleopState;
     use teleop::master::MasterInput;
     use teleop::pair::{
         LoopbackPair, SLAVE_START_M, master_params, paper_master, paper_slave, slave_params,
     };
-    for law in [NullSpaceMode::Tmi, NullSpaceMode::Yoshikawa] {
+    for law in [NullSpaceLaw::Tmi, NullSpaceLaw::Yoshikawa] {
         let master = paper_master(&master_params(1000, law), Path::w_path()).unwrap();
         let slave = paper_slave(&slave_params(1000), SLAVE_START_M).unwrap();
         let mut pair = LoopbackPair::new(master, slave, 1000);
@@ -225,7 +226,7 @@ fn both_control_cores_steady_state_allocate_nothing() {
                 },
                 MasterInput {
                     clutch_release: true,
-                    set_mode: Some(protocol::NullSpaceMode::Yoshikawa),
+                    set_mode: Some(protocol::NullSpaceLaw::Yoshikawa),
                     ..MasterInput::default()
                 },
                 MasterInput {

@@ -4,7 +4,8 @@
 use control::nalgebra::{Matrix2, SVector, Vector2};
 use control::plant::{JointState, StepEvents, rk4_step};
 use control::spd;
-use control::{MasterController, MasterGains, NullSpaceMode, PlanarRobot, Registration, paper};
+use control::{MasterController, MasterGains, PlanarRobot, Registration, paper};
+use protocol::NullSpaceLaw;
 use serde::{Deserialize, Serialize};
 
 use control::operator::{Operator, OperatorGains, Traversal};
@@ -268,7 +269,7 @@ pub fn fig5(params: &StudyParams, q0: [f64; 4]) -> Result<Fig5Result, StudyError
     let slave_me = slave.ellipsoid(&theta, kp).me;
     let mut gains = params.gains;
     gains.compensate_friction = true;
-    let ctl = MasterController::new(master, gains, reg, NullSpaceMode::Tmi);
+    let ctl = MasterController::new(master, gains, reg, NullSpaceLaw::Tmi);
 
     let eval = |q: &SVector<f64, 4>| -> Result<(f64, f64, Matrix2<f64>), StudyError> {
         let out = ctl
@@ -531,7 +532,7 @@ pub fn check_path_reachable<const N: usize>(
 pub fn run_trajectory<const N: usize>(
     scenario: Scenario,
     master: &PlanarRobot<N>,
-    mode: NullSpaceMode,
+    mode: NullSpaceLaw,
     q_start: SVector<f64, N>,
     slave: &PlanarRobot<2>,
     path: &Path,
@@ -756,9 +757,9 @@ pub fn run_scenario(
             let q0 = master_start(&master, &start, &reg, &seed)?;
             check_path_reachable(&master, &slave, path, &reg, &q0)?;
             let mode = if scenario == Scenario::Tmi {
-                NullSpaceMode::Tmi
+                NullSpaceLaw::Tmi
             } else {
-                NullSpaceMode::Yoshikawa
+                NullSpaceLaw::Yoshikawa
             };
             run_trajectory(scenario, &master, mode, q0, &slave, path, params, progress)
         }
@@ -773,7 +774,7 @@ pub fn run_scenario(
             run_trajectory(
                 scenario,
                 &master,
-                NullSpaceMode::Off,
+                NullSpaceLaw::None,
                 q0,
                 &slave,
                 path,
@@ -880,7 +881,7 @@ mod tests {
             master,
             MasterGains::paper(),
             Registration::identity(),
-            NullSpaceMode::Yoshikawa,
+            NullSpaceLaw::Yoshikawa,
         );
         let mut s = JointState {
             q: SVector::from(paper::MASTER_Q0),

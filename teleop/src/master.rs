@@ -11,7 +11,8 @@
 //! for [`RESET_WINDOW_S`] (refused while the slave still reports FAULT), then dropped.
 
 use control::nalgebra::{Matrix2, SVector, Vector2};
-use control::{MasterController, MasterGains, NullSpaceMode, Registration};
+use control::{MasterController, MasterGains, Registration};
+use protocol::NullSpaceLaw;
 use protocol::{JointVec, Setpoint, SlaveState};
 
 use crate::device::{MasterActuation, MasterDevice};
@@ -41,7 +42,7 @@ pub struct MasterParams {
     /// Master-to-task registration.
     pub registration: Registration,
     /// The null-space law at start.
-    pub law: NullSpaceMode,
+    pub law: NullSpaceLaw,
 }
 
 /// What the control thread hands to [`MasterCore::step`].
@@ -70,7 +71,7 @@ pub struct MasterInput {
     /// Fault reset command.
     pub fault_reset: bool,
     /// Null-space mode change command.
-    pub set_mode: Option<protocol::NullSpaceMode>,
+    pub set_mode: Option<NullSpaceLaw>,
 }
 
 /// What one step produced (plain data, for the outbox and the recorder).
@@ -109,7 +110,7 @@ pub struct MasterStep {
     /// Device link status (always ok in simulation).
     pub device_link: LinkStatus,
     /// The null-space law in use after this step.
-    pub null_space_mode: NullSpaceMode,
+    pub null_space_mode: NullSpaceLaw,
     /// The (fresh) slave state reports FAULT.
     pub peer_fault: bool,
 }
@@ -229,7 +230,7 @@ impl<const N: usize> MasterCore<N> {
 
     /// The null-space law in use.
     #[must_use]
-    pub fn null_space_mode(&self) -> NullSpaceMode {
+    pub fn null_space_mode(&self) -> NullSpaceLaw {
         self.controller.mode
     }
 
@@ -255,19 +256,14 @@ impl<const N: usize> MasterCore<N> {
         if input.clutch_release {
             self.clutch_pressed = false;
         }
-        if let Some(m) = input.set_mode {
-            match (self.controller.mode, m) {
-                (NullSpaceMode::Off, _) | (_, protocol::NullSpaceMode::Rehab) => {
-                    self.stats.ignored_mode_changes += 1;
-                }
-                (_, protocol::NullSpaceMode::Tmi) => {
-                    self.controller.mode = NullSpaceMode::Tmi;
-                    self.stats.mode_changes += 1;
-                }
-                (_, protocol::NullSpaceMode::Yoshikawa) => {
-                    self.controller.mode = NullSpaceMode::Yoshikawa;
-                    self.stats.mode_changes += 1;
-                }
+        if let Some(law) = input.set_mode {
+            // A master without redundancy (as many joints as task dimensions, the rehab
+            // master) has no null space: there is no law to change.
+            if N > 2 {
+                self.controller.mode = law;
+                self.stats.mode_changes += 1;
+            } else {
+                self.stats.ignored_mode_changes += 1;
             }
         }
         // Links.
@@ -450,7 +446,7 @@ mod tests {
 
     /// The paper's master on the W path with the defaults of the station.
     fn paper_master() -> MasterCore<4> {
-        let params = crate::pair::master_params(1000, NullSpaceMode::Tmi);
+        let params = crate::pair::master_params(1000, NullSpaceLaw::Tmi);
         crate::pair::paper_master(&params, control::Path::w_path()).unwrap()
     }
 
@@ -583,23 +579,18 @@ mod tests {
         let w = protocol::TeleopState::Enabled;
         assert_eq!(
             run(&mut core, 0, 10, w, MasterInput::default()).null_space_mode,
-            NullSpaceMode::Tmi
+            NullSpaceLaw::Tmi
         );
-        let out = run(
-            &mut core,
-            10,
-            10,
-            w,
-            set(protocol::NullSpaceMode::Yoshikawa),
-        );
-        assert_eq!(out.null_space_mode, NullSpaceMode::Yoshikawa);
-        let out = run(&mut core, 20, 10, w, set(protocol::NullSpaceMode::Rehab));
-        assert_eq!(out.null_space_mode, NullSpaceMode::Yoshikawa);
-        let out = run(&mut core, 30, 10, w, set(protocol::NullSpaceMode::Tmi));
-        assert_eq!(out.null_space_mode, NullSpaceMode::Tmi);
+        let out = run(&mut core, 10, 10, w, set(NullSpaceLaw::Yoshikawa));
+        assert_eq!(out.null_space_mode, NullSpaceLaw::Yoshikawa);
+        let out = run(&mut core, 20, 10, w, set(NullSpaceLaw::None));
+        assert_eq!(out.null_space_mode, NullSpaceLaw::None);
+        assert!(!out.null_objective_active);
+        let out = run(&mut core, 30, 10, w, set(NullSpaceLaw::Tmi));
+        assert_eq!(out.null_space_mode, NullSpaceLaw::Tmi);
         assert_eq!(
             (core.stats.mode_changes, core.stats.ignored_mode_changes),
-            (2, 1)
+            (3, 0)
         );
     }
 

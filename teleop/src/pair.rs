@@ -4,7 +4,8 @@
 //! offline simulator. [`LoopbackPair::step`] never allocates.
 
 use control::nalgebra::{SVector, Vector2};
-use control::{JointPd, NullSpaceMode, OperatorGains, PacedOperator, Path, Registration};
+use control::{JointPd, OperatorGains, PacedOperator, Path, Registration};
+use protocol::NullSpaceLaw;
 use protocol::SlaveState;
 
 use crate::device::{SimDeviceError, SimMasterDevice, SimSlaveRobot};
@@ -32,7 +33,7 @@ pub enum PairError {
 
 /// The master station's defaults at `rate_hz`, with null-space law `law`.
 #[must_use]
-pub fn master_params(rate_hz: u32, law: NullSpaceMode) -> MasterParams {
+pub fn master_params(rate_hz: u32, law: NullSpaceLaw) -> MasterParams {
     MasterParams {
         rate_hz,
         watchdog_budget_ms: 20.0,

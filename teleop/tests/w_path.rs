@@ -3,7 +3,8 @@
 //! lap, 49 s of simulated time at 1 kHz, about a second of real time) in each null-space law.
 #![allow(clippy::unwrap_used)]
 
-use control::{NullSpaceMode, Path};
+use control::Path;
+use protocol::NullSpaceLaw;
 use teleop::machine::TeleopState;
 use teleop::pair::{
     LoopbackPair, SLAVE_START_M, master_params, paper_master, paper_slave, slave_params,
@@ -23,7 +24,7 @@ struct Lap {
 /// One lap of the W path, from start-up: the slave first aligns from its start to the path
 /// start at 5 cm/s. Returns the lap, the path length and the time the run should take (lap
 /// plus alignment), s; it runs at most 5 s longer.
-fn one_lap(law: NullSpaceMode) -> (Lap, f64, f64) {
+fn one_lap(law: NullSpaceLaw) -> (Lap, f64, f64) {
     let path = Path::w_path();
     let length = path.length();
     let start = path.start();
@@ -56,7 +57,7 @@ fn one_lap(law: NullSpaceMode) -> (Lap, f64, f64) {
 #[test]
 fn the_master_drives_the_slave_along_the_w_path_in_each_law() {
     let mut nu_mean = Vec::new();
-    for law in [NullSpaceMode::Tmi, NullSpaceMode::Yoshikawa] {
+    for law in [NullSpaceLaw::Tmi, NullSpaceLaw::Yoshikawa] {
         let (lap, length, lap_s) = one_lap(law);
         let m = &lap.pair.master;
         let s = &lap.pair.slave;

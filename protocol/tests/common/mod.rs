@@ -4,7 +4,7 @@
 
 use protocol::{
     DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
-    Message, NullSpaceMode, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
+    Message, NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
 };
 
 /// A joint vector from a slice that is known to fit.
@@ -147,15 +147,15 @@ pub fn samples() -> Vec<(&'static str, Message)> {
         ("cmd_reset_fault", OperatorCommand::ResetFault.into()),
         (
             "cmd_mode_tmi",
-            OperatorCommand::SetNullSpaceMode(NullSpaceMode::Tmi).into(),
+            OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Tmi).into(),
         ),
         (
             "cmd_mode_yoshikawa",
-            OperatorCommand::SetNullSpaceMode(NullSpaceMode::Yoshikawa).into(),
+            OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Yoshikawa).into(),
         ),
         (
-            "cmd_mode_rehab",
-            OperatorCommand::SetNullSpaceMode(NullSpaceMode::Rehab).into(),
+            "cmd_law_none",
+            OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::None).into(),
         ),
         ("device_joint_state", device_joint_state().into()),
         ("device_torque", device_torque().into()),

@@ -30,7 +30,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use protocol::keys::{self, Rig};
 use protocol::{
-    Heartbeat, LinkHealth, Message, NullSpaceMode, OperatorCommand, SlaveState, StationRole,
+    Heartbeat, LinkHealth, Message, NullSpaceLaw, OperatorCommand, SlaveState, StationRole,
     decode_as, encode_to_vec,
 };
 use station_runtime::net::{NetArgs, Transport};
@@ -74,7 +74,8 @@ enum Command {
     Reset,
     /// Change the master's null-space law at run time.
     Mode {
-        /// `tmi`, `yoshikawa` or `rehab` (rehab is ignored by a tmi/yoshikawa master).
+        /// `tmi`, `yoshikawa` or `none` (only the null-space damping; a rehab master has no
+        /// null space and ignores every law).
         #[arg(value_enum)]
         mode: ModeArg,
     },
@@ -102,16 +103,16 @@ enum ModeArg {
     Tmi,
     /// The master's own Yoshikawa manipulability.
     Yoshikawa,
-    /// Rehabilitation (no null space; only a rehab master accepts it).
-    Rehab,
+    /// No secondary objective: only the null-space damping acts.
+    None,
 }
 
-impl From<ModeArg> for NullSpaceMode {
+impl From<ModeArg> for NullSpaceLaw {
     fn from(m: ModeArg) -> Self {
         match m {
             ModeArg::Tmi => Self::Tmi,
             ModeArg::Yoshikawa => Self::Yoshikawa,
-            ModeArg::Rehab => Self::Rehab,
+            ModeArg::None => Self::None,
         }
     }
 }
@@ -128,7 +129,7 @@ impl Command {
                 action: ClutchAction::Release,
             } => OperatorCommand::ClutchRelease,
             Self::Reset => OperatorCommand::ResetFault,
-            Self::Mode { mode } => OperatorCommand::SetNullSpaceMode((*mode).into()),
+            Self::Mode { mode } => OperatorCommand::SetNullSpaceLaw((*mode).into()),
             Self::Watch { .. } => return None,
         })
     }
@@ -268,7 +269,7 @@ fn command_name(cmd: OperatorCommand) -> String {
         OperatorCommand::ClutchPress => "clutch press".into(),
         OperatorCommand::ClutchRelease => "clutch release".into(),
         OperatorCommand::ResetFault => "reset".into(),
-        OperatorCommand::SetNullSpaceMode(m) => format!("mode {}", m.as_str()),
+        OperatorCommand::SetNullSpaceLaw(m) => format!("mode {}", m.as_str()),
     }
 }
 

@@ -47,7 +47,7 @@ fn help_lists_every_subcommand_and_the_network_flags() {
     let o = run(&["mode", "--help"]);
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
-    for m in ["tmi", "yoshikawa", "rehab"] {
+    for m in ["tmi", "yoshikawa", "none"] {
         assert!(text.contains(m), "mode --help lacks {m}");
     }
 }
