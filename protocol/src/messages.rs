@@ -111,7 +111,8 @@ pub enum FaultReason {
     LinkLost,
     /// The peer station reports a fault (the master latches FAULT when the slave does).
     PeerFault,
-    /// The external master device stopped sending joint states (hold).
+    /// An external device stopped sending joint states (hold): the master's device, or the
+    /// slave's robot driver.
     DeviceLost,
     /// Alignment did not converge within its time budget (fault).
     AlignmentTimeout,

@@ -129,6 +129,10 @@ pub struct SlaveCore {
     catching_up: bool,
     /// Re-ALIGN on this tick: a coast ended with the setpoint beyond the alignment tolerance.
     realign: bool,
+    /// The robot's link (not the setpoints') is what is not ok on this tick.
+    robot_link_down: bool,
+    /// The current HOLD was entered because of the robot's link.
+    hold_by_robot: bool,
     /// Tracking error while ENABLED.
     pub tracking: RunningMeanMax,
     /// HOLD statistics.
@@ -186,6 +190,8 @@ impl SlaveCore {
             resume_until_s: None,
             catching_up: false,
             realign: false,
+            robot_link_down: false,
+            hold_by_robot: false,
             tracking: RunningMeanMax::new(),
             hold: HoldStats::default(),
             ik_failures: 0,
@@ -240,6 +246,7 @@ impl SlaveCore {
     pub fn fault_reason(&self) -> Option<FaultReason> {
         match self.machine.state() {
             TeleopState::Hold => Some(match self.machine.hold_reason() {
+                _ if self.hold_by_robot => FaultReason::DeviceLost,
                 Some(TransitionReason::LinkLost) => FaultReason::LinkLost,
                 _ => FaultReason::StaleSetpoint,
             }),
@@ -290,6 +297,7 @@ impl SlaveCore {
             None => (LinkStatus::Ok, true),
         };
         let link = setpoint_link.worse(robot_link);
+        self.robot_link_down = setpoint_link.is_ok() && !robot_link.is_ok();
         let q = self.device.joints().q;
         let ee = self.robot.forward(&q);
         let sp = input.setpoint;
@@ -466,6 +474,7 @@ impl SlaveCore {
         self.hold.counts.note_transition(tr);
         if tr.to == TeleopState::Hold {
             self.hold_x = ee;
+            self.hold_by_robot = self.robot_link_down;
         }
         if tr.from == TeleopState::Enabled {
             self.catching_up = false;

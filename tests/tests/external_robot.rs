@@ -554,8 +554,7 @@ fn external_robot_follows_the_master_and_holds_when_silent() -> Result<()> {
             .iter()
             .find(|(_, st)| st.seq == hold_seq)
             .map(|(_, st)| mon.sent_s(st.sent_ns));
-        // The reason the HOLD states give (printed, not judged: no reason on the wire names a
-        // silent robot; the slave says `stale_setpoint`, its only reason for a stale link).
+        // The reason the HOLD states give: the silent robot, `device_lost`.
         let hold_faults: HashSet<String> = states
             .iter()
             .filter(|(_, st)| st.seq >= hold_seq && st.state == TeleopState::Hold)
@@ -702,6 +701,12 @@ fn external_robot_follows_the_master_and_holds_when_silent() -> Result<()> {
             bail!("the slave never entered HOLD after the driver fell silent\n{diag}");
         };
         assert_eq!(hold_reason, "link_stale", "{diag}");
+        // Every HOLD state names the silent robot (not a stale setpoint).
+        assert_eq!(
+            hold_faults,
+            HashSet::from(["Some(DeviceLost)".to_owned()]),
+            "{diag}"
+        );
         assert!(
             hold_from == "enabled" || hold_from == "aligning",
             "HOLD from {hold_from}\n{diag}"
