@@ -34,6 +34,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use control::nalgebra::SVector;
 use control::{OperatorGains, PacedOperator, Path};
+use protocol::TeleopState;
 use protocol::keys::{self, Rig};
 use protocol::{
     FaultReason, Heartbeat, Message, OperatorCommand, SlaveState, StationRole, decode_as,
@@ -55,7 +56,7 @@ use station_runtime::station::{
 use teleop::gate::{RejectReason, StalenessFilter};
 use teleop::link::LinkHealthSnapshot;
 use teleop::link::LinkRule;
-use teleop::machine::{TeleopState, Transition, TransitionReason};
+use teleop::machine::{Transition, TransitionReason};
 use teleop::stats::LatencyHistogram;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
@@ -96,16 +97,8 @@ const NO_SLAVE_WARNING_AFTER: Duration = Duration::from_secs(2);
 /// The control thread hands the link health to the heartbeat task every this many cycles.
 const HEALTH_EVERY_CYCLES: u64 = 10;
 
-const STATE_NAMES: [TeleopState; 5] = [
-    TeleopState::Disabled,
-    TeleopState::Aligning,
-    TeleopState::Enabled,
-    TeleopState::Hold,
-    TeleopState::Fault,
-];
-
 fn state_index(s: TeleopState) -> u8 {
-    STATE_NAMES.iter().position(|x| *x == s).unwrap_or(0) as u8
+    TeleopState::ALL.iter().position(|x| *x == s).unwrap_or(0) as u8
 }
 
 /// Send times of recent setpoints, by `seq % SLOTS`, for the round-trip measurement.
@@ -532,7 +525,7 @@ async fn run<const N: usize>(
                 );
                 reported_no_slave = true;
             }
-            let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
+            let state = TeleopState::ALL[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
             // The master's own faults are non-finite data (state or controller output).
             let fault = (state == TeleopState::Fault).then(|| {
                 if hb_peer_fault.load(Ordering::Relaxed) {
@@ -565,7 +558,7 @@ async fn run<const N: usize>(
                 role: StationRole::Master,
                 seq,
                 sent_ns: unix_time_ns(),
-                state: state.to_wire(),
+                state,
                 fault,
             };
             if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {

@@ -55,7 +55,8 @@ pub struct UnknownName {
     pub what: &'static str,
 }
 
-/// State of a station's teleoperation state machine.
+/// State of a station's teleoperation state machine (`teleop::machine::TeleopMachine`): the
+/// one state type of the project, on the wire and in the stations.
 ///
 /// ```
 /// use protocol::TeleopState;
@@ -85,6 +86,20 @@ named_enum!(TeleopState, "teleop state", {
     Hold => "hold",
     Fault => "fault",
 });
+
+impl TeleopState {
+    /// Whether the slave should move towards a target (aligning or following).
+    #[must_use]
+    pub const fn is_moving(self) -> bool {
+        matches!(self, Self::Aligning | Self::Enabled)
+    }
+
+    /// Whether the operator has engaged (aligning, enabled or holding).
+    #[must_use]
+    pub const fn is_engaged(self) -> bool {
+        matches!(self, Self::Aligning | Self::Enabled | Self::Hold)
+    }
+}
 
 /// Why a station is in [`TeleopState::Hold`] or [`TeleopState::Fault`].
 ///

@@ -7,10 +7,11 @@ use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use protocol::TeleopState;
 use serde::{Deserialize, Serialize};
 use teleop::gate::RejectReason;
 use teleop::link::{LinkHealthSnapshot, LinkRuleStats, NoiseNotice};
-use teleop::machine::{TeleopConfig, TeleopState, Transition};
+use teleop::machine::{TeleopConfig, Transition};
 use teleop::stats::Percentiles;
 
 use crate::handover::RingReceiver;
@@ -395,7 +396,8 @@ pub fn spawn_recorder_feeder<E: Send + 'static>(
 /// one `  <t_s> s  <from> -> <to> (<reason>)` line per transition.
 ///
 /// ```
-/// use teleop::machine::{TeleopState as S, Transition, TransitionReason as R};
+/// use protocol::TeleopState as S;
+/// use teleop::machine::{Transition, TransitionReason as R};
 /// let mut text = String::new();
 /// let t = Transition { t_s: 1.5, from: S::Disabled, to: S::Aligning, reason: R::OperatorEngage };
 /// station_runtime::station::write_transitions(&mut text, S::Aligning, &[t]);

@@ -200,7 +200,7 @@ fn control_path_steady_state_allocates_nothing() {
 fn both_control_cores_steady_state_allocate_nothing() {
     use control::Path;
     use protocol::NullSpaceLaw;
-    use teleop::machine::TeleopState;
+    use protocol::TeleopState;
     use teleop::master::MasterInput;
     use teleop::pair::{
         LoopbackPair, SLAVE_START_M, master_params, paper_master, paper_slave, slave_params,

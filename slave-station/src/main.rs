@@ -21,6 +21,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use protocol::TeleopState;
 use protocol::keys::{self, Rig};
 use protocol::{Heartbeat, Message, OperatorCommand, Setpoint, SlaveState, StationRole, decode_as};
 use serde_json::json;
@@ -38,7 +39,7 @@ use station_runtime::station::{
 };
 use teleop::gate::{RejectReason, StalenessFilter};
 use teleop::link::LinkHealthSnapshot;
-use teleop::machine::{TeleopState, Transition};
+use teleop::machine::Transition;
 use teleop::stats::LatencyHistogram;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
@@ -90,16 +91,8 @@ enum RecEvent {
     Transition(Transition),
 }
 
-const STATE_NAMES: [TeleopState; 5] = [
-    TeleopState::Disabled,
-    TeleopState::Aligning,
-    TeleopState::Enabled,
-    TeleopState::Hold,
-    TeleopState::Fault,
-];
-
 fn state_index(s: TeleopState) -> u8 {
-    STATE_NAMES.iter().position(|x| *x == s).unwrap_or(0) as u8
+    TeleopState::ALL.iter().position(|x| *x == s).unwrap_or(0) as u8
 }
 
 fn main() -> Result<()> {
@@ -336,12 +329,12 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
                 health.publish(&snapshot.value).await;
             }
             seq += 1;
-            let state = STATE_NAMES[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
+            let state = TeleopState::ALL[usize::from(hb_state.load(Ordering::Relaxed)).min(4)];
             let hb = Heartbeat {
                 role: StationRole::Slave,
                 seq,
                 sent_ns: unix_time_ns(),
-                state: state.to_wire(),
+                state,
                 fault: None,
             };
             if let Ok(bytes) = protocol::encode_to_vec(&Message::Heartbeat(hb)) {

@@ -20,7 +20,7 @@ use control::nalgebra::{SVector, Vector2};
 use control::{JointPd, PacedOperator, PlanarRobot, Registration, TorquePlant};
 
 use crate::link::{LinkCheck, LinkMonitor};
-use crate::machine::TeleopState;
+use protocol::TeleopState;
 
 /// Joint positions (rad) and rates (rad/s).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -730,7 +730,8 @@ impl HoldBook {
 
     /// Notes a transition of the station's state machine.
     pub fn note_transition(&mut self, tr: &crate::machine::Transition) {
-        use crate::machine::{TeleopState, TransitionReason};
+        use crate::machine::TransitionReason;
+        use protocol::TeleopState;
         if tr.to == TeleopState::Hold {
             self.entries += 1;
             self.causes = (tr.reason == TransitionReason::LinkStale).then_some((false, false));

@@ -28,67 +28,8 @@
 use std::collections::VecDeque;
 use std::fmt;
 
+use protocol::TeleopState;
 use serde::{Deserialize, Serialize};
-
-/// Teleoperation state; serialized in lower case.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TeleopState {
-    /// Not teleoperating; the slave stays still.
-    Disabled,
-    /// The slave moves slowly towards the master's mapped pose.
-    Aligning,
-    /// The slave follows the master.
-    Enabled,
-    /// Link stale or lost: the slave holds its position at zero velocity.
-    Hold,
-    /// Latched fault: no motion until an explicit reset.
-    Fault,
-}
-
-impl TeleopState {
-    /// The same state as the wire protocol's enum.
-    #[must_use]
-    pub const fn to_wire(self) -> protocol::TeleopState {
-        match self {
-            Self::Disabled => protocol::TeleopState::Disabled,
-            Self::Aligning => protocol::TeleopState::Aligning,
-            Self::Enabled => protocol::TeleopState::Enabled,
-            Self::Hold => protocol::TeleopState::Hold,
-            Self::Fault => protocol::TeleopState::Fault,
-        }
-    }
-
-    /// Lower-case name: `disabled`, `aligning`, `enabled`, `hold`, `fault`.
-    #[must_use]
-    pub const fn as_str(self) -> &'static str {
-        match self {
-            Self::Disabled => "disabled",
-            Self::Aligning => "aligning",
-            Self::Enabled => "enabled",
-            Self::Hold => "hold",
-            Self::Fault => "fault",
-        }
-    }
-
-    /// Whether the slave should move towards a target (aligning or following).
-    #[must_use]
-    pub const fn is_moving(self) -> bool {
-        matches!(self, Self::Aligning | Self::Enabled)
-    }
-
-    /// Whether the operator has engaged (aligning, enabled or holding).
-    #[must_use]
-    pub const fn is_engaged(self) -> bool {
-        matches!(self, Self::Aligning | Self::Enabled | Self::Hold)
-    }
-}
-
-impl fmt::Display for TeleopState {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
 
 /// Why a transition happened; serialized in lower snake case. Append variants, never reorder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -411,6 +352,7 @@ impl TransitionLog {
 /// apply to the current state are ignored (e.g. engage while in FAULT: reset first).
 ///
 /// ```
+/// use protocol::TeleopState;
 /// use teleop::machine::*;
 ///
 /// let mut m = TeleopMachine::new(TeleopConfig::default());

@@ -17,10 +17,9 @@ use protocol::{JointVec, Setpoint, SlaveState};
 
 use crate::device::{MasterActuation, MasterDevice};
 use crate::link::{HoldBook, LinkMonitor, LinkRule, LinkRuleSettings};
-use crate::machine::{
-    Clutch, LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition,
-};
+use crate::machine::{Clutch, LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, Transition};
 use crate::stats::RunningMeanMax;
+use protocol::TeleopState;
 
 /// How long a `ResetFault` received in FAULT stays pending, waiting for the slave (which got
 /// the same command) to report that it left FAULT, s.
@@ -415,7 +414,7 @@ impl<const N: usize> MasterCore<N> {
             velocity_mps: [v.x, v.y],
             engaged: state.is_engaged(),
             clutch: self.clutch_pressed,
-            master_state: state.to_wire(),
+            master_state: state,
         };
         MasterStep {
             state,

@@ -9,9 +9,10 @@ use protocol::{FaultReason, JointVec, Setpoint, SlaveState, Spd2};
 use crate::device::{JointTarget, SlaveRobot};
 use crate::link::{HoldBook, LinkEvent, LinkMonitor, LinkRule, LinkRuleSettings, LinkRuleStats};
 use crate::machine::{
-    LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, TeleopState, Transition, TransitionReason,
+    LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, Transition, TransitionReason,
 };
 use crate::stats::{LatencyHistogram, RunningMeanMax};
+use protocol::TeleopState;
 
 /// What the slave core needs of the station's configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -498,7 +499,7 @@ impl SlaveCore {
             qd_radps: JointVec::try_from(out.qd).unwrap_or_default(),
             ee_position_m: out.ee,
             manipulability: out.me,
-            state: out.state.to_wire(),
+            state: out.state,
             last_applied_setpoint_seq: self.last_applied_seq,
             fault: self.fault_reason(),
         }

@@ -5,7 +5,7 @@
 
 use control::Path;
 use protocol::NullSpaceLaw;
-use teleop::machine::TeleopState;
+use protocol::TeleopState;
 use teleop::pair::{
     LoopbackPair, SLAVE_START_M, master_params, paper_master, paper_slave, slave_params,
 };
