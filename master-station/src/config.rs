@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::RtSettings;
-use teleop::link::{LinkRule, LinkRuleSettings};
+use teleop::link::LinkRuleSettings;
 use teleop::machine::TeleopConfig;
 
 /// Which master and null-space law.
@@ -156,7 +156,9 @@ impl Default for MasterConfig {
 }
 
 pub use station_runtime::station::ConfigError;
-use station_runtime::station::{positive, validate_rig_and_rate, validate_shared_settings};
+use station_runtime::station::{
+    SharedSettings, StationConfig, positive, validate_rig_and_rate, validate_shared_settings,
+};
 
 impl MasterConfig {
     /// Checks every value.
@@ -181,19 +183,39 @@ impl MasterConfig {
                 why: "rotation and offset must be finite".into(),
             });
         }
-        LinkRule::new(self.watchdog_budget_ms, self.link_rule, self.rate_hz).map_err(|e| {
-            ConfigError {
-                field: "link_rule",
-                why: e.to_string(),
-            }
-        })?;
-        validate_shared_settings(
-            self.rate_hz,
-            self.watchdog_budget_ms,
-            self.plant_substeps,
-            &self.publisher,
-            &self.teleop,
-        )
+        validate_shared_settings(&SharedSettings {
+            rate_hz: self.rate_hz,
+            watchdog_budget_ms: self.watchdog_budget_ms,
+            link_rule: self.link_rule,
+            plant_substeps: self.plant_substeps,
+            publisher: &self.publisher,
+            teleop: &self.teleop,
+        })
+    }
+
+    /// The simulated operator along the configured path (the W path by default); `None`
+    /// with an external device.
+    pub fn operator(&self) -> anyhow::Result<Option<control::PacedOperator>> {
+        use anyhow::Context as _;
+        if self.device == Device::External {
+            return Ok(None);
+        }
+        let file = &self.operator.path_csv;
+        let path = if file.is_empty() {
+            control::Path::w_path()
+        } else {
+            std::fs::read_to_string(file)
+                .map_err(anyhow::Error::from)
+                .and_then(|text| Ok(control::Path::from_csv_str(&text, file)?))
+                .with_context(|| format!("loading the operator path {file}"))?
+        };
+        let o = &self.operator;
+        let gains = control::OperatorGains {
+            kp_n_per_m: o.kp_n_per_m,
+            kd_ns_per_m: o.kd_ns_per_m,
+            speed_mps: o.speed_mps,
+        };
+        Ok(Some(control::PacedOperator::new(path, gains)))
     }
 
     /// The registration as the control crate's type.
@@ -223,18 +245,20 @@ impl MasterConfig {
     }
 }
 
+impl StationConfig for MasterConfig {
+    fn rig_and_rate(&mut self) -> (&mut String, &mut u32) {
+        (&mut self.rig, &mut self.rate_hz)
+    }
+
+    fn check(&self) -> Result<(), ConfigError> {
+        self.validate()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn default_round_trips_through_toml_and_validates() {
-        let d = MasterConfig::default();
-        d.validate().unwrap();
-        let text = toml::to_string_pretty(&d).unwrap();
-        let back: MasterConfig = toml::from_str(&text).unwrap();
-        assert_eq!(back, d);
-    }
+    use station_runtime::station::check_config_type;
 
     #[test]
     fn typos_and_bad_values_are_rejected() {
@@ -244,17 +268,11 @@ mod tests {
         assert!(c.validate().is_err());
         let c: MasterConfig = toml::from_str("rig = \"\"").unwrap();
         assert!(c.validate().is_err());
-        assert!(toml::from_str::<MasterConfig>("[publisher]\nspin = 1").is_err());
-        let c: MasterConfig = toml::from_str("[publisher]\nspin_us = 20000").unwrap();
-        assert!(c.validate().is_err());
-        let c: MasterConfig = toml::from_str("[publisher]\nspin_us = 200").unwrap();
-        c.validate().unwrap();
     }
 
     #[test]
-    fn shipped_example_config_loads() {
-        let text = include_str!("../master.example.toml");
-        let c: MasterConfig = toml::from_str(text).unwrap();
-        c.validate().unwrap();
+    fn default_example_and_publisher_section_check() {
+        let example = include_str!("../master.example.toml");
+        check_config_type::<MasterConfig>(example).unwrap();
     }
 }

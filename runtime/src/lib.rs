@@ -11,6 +11,10 @@
 //! - [`net`]: zenoh configuration from the shared network flags; [`outbox`]: the control
 //!   thread's lock-free path to a publisher thread; [`station`]: receive counters, summary
 //!   pieces, burst logging, signals.
+//! - [`skeleton`]: the station process around its control step (session, inputs, outputs,
+//!   liveliness, heartbeat, recorder feeder, control thread, shutdown, summary pieces);
+//!   [`probe`]: the `--latency-samples` probes and their CSV files; [`records`]: recorder
+//!   channels as one field table each.
 //!
 //! The pure logic (state machine, link rule, receive gate, statistics) is the `teleop` crate.
 //! The control thread only ever touches [`rt`], [`handover`] and `teleop`: none of them
@@ -20,8 +24,11 @@ pub mod device;
 pub mod handover;
 pub mod net;
 pub mod outbox;
+pub mod probe;
 pub mod recorder;
+pub mod records;
 pub mod rt;
+pub mod skeleton;
 pub mod station;
 
 pub use recorder::{ChannelId, Recorder, RecorderHandle, read_recording, read_summary};

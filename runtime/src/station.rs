@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 use teleop::gate::RejectReason;
-use teleop::link::{LinkHealthSnapshot, LinkRuleStats, NoiseNotice};
+use teleop::link::{LinkHealthSnapshot, LinkRule, LinkRuleSettings, LinkRuleStats, NoiseNotice};
 use teleop::machine::{TeleopConfig, TeleopState, Transition};
 use teleop::stats::Percentiles;
 
@@ -97,6 +97,96 @@ where
     })
 }
 
+/// A station's configuration type, for [`configure`] and [`check_config_type`].
+pub trait StationConfig: Serialize + serde::de::DeserializeOwned + Default {
+    /// The rig name and the loop rate (which `--rig` and `--rate-hz` override).
+    fn rig_and_rate(&mut self) -> (&mut String, &mut u32);
+
+    /// Checks every value.
+    fn check(&self) -> Result<(), ConfigError>;
+}
+
+/// Why [`configure`] gave no configuration to run with.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigureError {
+    /// The default configuration could not be printed.
+    #[error(transparent)]
+    Print(#[from] toml::ser::Error),
+    /// The configuration file could not be loaded.
+    #[error(transparent)]
+    File(#[from] ConfigFileError),
+    /// A value is out of range.
+    #[error("invalid station configuration")]
+    Invalid(#[source] ConfigError),
+    /// `--duration` is not a positive number of seconds.
+    #[error(transparent)]
+    Duration(ConfigError),
+    /// The rig name is not valid in a key expression.
+    #[error("invalid rig name")]
+    Rig(#[source] protocol::keys::RigError),
+}
+
+/// The configuration a station runs with: with `--print-default-config`, prints the default
+/// and returns `None`; otherwise the `--station-config` file (or the default) with `--rig`,
+/// `--rate-hz` and then the station's own flags (`own`) applied, checked, with its rig; and
+/// `--duration` checked.
+pub fn configure<C: StationConfig>(
+    args: &StationArgs,
+    own: impl FnOnce(&mut C),
+) -> Result<Option<(C, protocol::keys::Rig)>, ConfigureError> {
+    if args.print_default_config {
+        print!("{}", toml::to_string_pretty(&C::default())?);
+        return Ok(None);
+    }
+    let mut config: C = load_config(args.station_config.as_deref())?;
+    let (rig, rate_hz) = config.rig_and_rate();
+    if let Some(r) = &args.rig {
+        rig.clone_from(r);
+    }
+    if let Some(hz) = args.rate_hz {
+        *rate_hz = hz;
+    }
+    own(&mut config);
+    config.check().map_err(ConfigureError::Invalid)?;
+    check_duration(args.duration).map_err(ConfigureError::Duration)?;
+    let rig = protocol::keys::Rig::new(config.rig_and_rate().0).map_err(ConfigureError::Rig)?;
+    Ok(Some((config, rig)))
+}
+
+/// The checks a station's tests make of its configuration type, `Err` naming the first that
+/// fails: the default is valid and survives a TOML round trip, the shipped `example` file
+/// loads and is valid, and the `[publisher]` section rejects unknown fields and too long a
+/// spin window.
+pub fn check_config_type<C>(example: &str) -> Result<(), String>
+where
+    C: StationConfig + PartialEq + std::fmt::Debug,
+{
+    let d = C::default();
+    d.check()
+        .map_err(|e| format!("the default is invalid: {e}"))?;
+    let text = toml::to_string_pretty(&d).map_err(|e| e.to_string())?;
+    let back: C = toml::from_str(&text).map_err(|e| e.to_string())?;
+    if back != d {
+        return Err(format!(
+            "the default changed in a TOML round trip: {back:?}"
+        ));
+    }
+    let c: C = toml::from_str(example).map_err(|e| format!("the example: {e}"))?;
+    c.check()
+        .map_err(|e| format!("the example is invalid: {e}"))?;
+    if toml::from_str::<C>("[publisher]\nspin = 1").is_ok() {
+        return Err("`[publisher] spin` was accepted".into());
+    }
+    let spin = |us: u32| toml::from_str::<C>(&format!("[publisher]\nspin_us = {us}"));
+    if spin(20_000).map_err(|e| e.to_string())?.check().is_ok() {
+        return Err("`spin_us = 20000` was accepted".into());
+    }
+    spin(200)
+        .map_err(|e| e.to_string())?
+        .check()
+        .map_err(|e| format!("`spin_us = 200` is invalid: {e}"))
+}
+
 /// A `--duration` flag: absent, or finite and positive seconds.
 pub fn check_duration(duration_s: Option<f64>) -> Result<(), ConfigError> {
     match duration_s {
@@ -144,17 +234,34 @@ pub fn validate_rig_and_rate(rig: &str, rate_hz: u32) -> Result<(), ConfigError>
     Ok(())
 }
 
+/// The settings every station configuration has, for [`validate_shared_settings`].
+#[derive(Debug, Clone, Copy)]
+pub struct SharedSettings<'a> {
+    /// Control-loop rate, Hz.
+    pub rate_hz: u32,
+    /// HOLD budget, ms.
+    pub watchdog_budget_ms: f64,
+    /// The link rule's adaptation.
+    pub link_rule: LinkRuleSettings,
+    /// RK4 substeps of the simulated plant per cycle.
+    pub plant_substeps: u32,
+    /// `[publisher]`.
+    pub publisher: &'a PublisherSettings,
+    /// `[teleop]`.
+    pub teleop: &'a TeleopConfig,
+}
+
 /// The other checks every station configuration shares (after [`validate_rig_and_rate`] and
-/// its own): RK4 substeps in 1..=100, a watchdog budget of more than two control periods at
-/// `rate_hz` (the link rule's timeout is the budget minus two periods), and the `[publisher]` and `[teleop]` sections.
-pub fn validate_shared_settings(
-    rate_hz: u32,
-    watchdog_budget_ms: f64,
-    plant_substeps: u32,
-    publisher: &PublisherSettings,
-    teleop: &TeleopConfig,
-) -> Result<(), ConfigError> {
-    if plant_substeps == 0 || plant_substeps > 100 {
+/// its own): a link rule it accepts, RK4 substeps in 1..=100, a watchdog budget of more than
+/// two control periods at `rate_hz` (the link rule's timeout is the budget minus two
+/// periods), and the `[publisher]` and `[teleop]` sections.
+pub fn validate_shared_settings(s: &SharedSettings<'_>) -> Result<(), ConfigError> {
+    let (rate_hz, watchdog_budget_ms) = (s.rate_hz, s.watchdog_budget_ms);
+    LinkRule::new(watchdog_budget_ms, s.link_rule, rate_hz).map_err(|e| ConfigError {
+        field: "link_rule",
+        why: e.to_string(),
+    })?;
+    if s.plant_substeps == 0 || s.plant_substeps > 100 {
         return Err(ConfigError {
             field: "plant_substeps",
             why: "must be 1..=100".into(),
@@ -169,11 +276,11 @@ pub fn validate_shared_settings(
             ),
         });
     }
-    publisher.validate().map_err(|why| ConfigError {
+    s.publisher.validate().map_err(|why| ConfigError {
         field: "publisher.spin_us",
         why,
     })?;
-    teleop.validate().map_err(|e| ConfigError {
+    s.teleop.validate().map_err(|e| ConfigError {
         field: "teleop",
         why: e.to_string(),
     })
@@ -564,7 +671,15 @@ mod tests {
     fn shared_settings_reject_bad_substeps_a_short_watchdog_and_bad_sections() {
         let (publisher, teleop) = (PublisherSettings::default(), TeleopConfig::default());
         let check = |rate_hz, budget_ms, substeps, p: &PublisherSettings, t: &TeleopConfig| {
-            validate_shared_settings(rate_hz, budget_ms, substeps, p, t).map_err(|e| e.field)
+            validate_shared_settings(&SharedSettings {
+                rate_hz,
+                watchdog_budget_ms: budget_ms,
+                link_rule: LinkRuleSettings::default(),
+                plant_substeps: substeps,
+                publisher: p,
+                teleop: t,
+            })
+            .map_err(|e| e.field)
         };
         assert_eq!(check(1000, 20.0, 2, &publisher, &teleop), Ok(()));
         assert_eq!(check(1000, 20.0, 100, &publisher, &teleop), Ok(()));
@@ -572,14 +687,12 @@ mod tests {
             let e = check(1000, 20.0, substeps, &publisher, &teleop);
             assert_eq!(e, Err("plant_substeps"));
         }
-        // Two periods at 1 kHz are 2 ms: the budget must be more than that.
+        // Two periods at 1 kHz are 2 ms: the budget must be more than that (the link rule,
+        // checked first, says so).
         let e = check(1000, 2.0, 2, &publisher, &teleop);
-        assert_eq!(e, Err("watchdog_budget_ms"));
+        assert_eq!(e, Err("link_rule"));
         assert_eq!(check(1000, 2.5, 2, &publisher, &teleop), Ok(()));
-        assert_eq!(
-            check(100, 20.0, 2, &publisher, &teleop),
-            Err("watchdog_budget_ms")
-        );
+        assert_eq!(check(100, 20.0, 2, &publisher, &teleop), Err("link_rule"));
         let spin = PublisherSettings {
             spin_us: PublisherSettings::MAX_SPIN_US + 1,
             ..PublisherSettings::default()

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::{PhaseLock, PhaseLockError, RtSettings};
-use teleop::link::{LinkRule, LinkRuleSettings};
+use teleop::link::LinkRuleSettings;
 use teleop::machine::TeleopConfig;
 
 /// Where the slave's joint state comes from and its joint commands go.
@@ -110,7 +110,9 @@ impl Default for SlaveConfig {
 }
 
 pub use station_runtime::station::ConfigError;
-use station_runtime::station::{positive, validate_rig_and_rate, validate_shared_settings};
+use station_runtime::station::{
+    SharedSettings, StationConfig, positive, validate_rig_and_rate, validate_shared_settings,
+};
 
 impl SlaveConfig {
     /// What the control core needs of this configuration.
@@ -169,19 +171,14 @@ impl SlaveConfig {
                 why: "must be finite".into(),
             });
         }
-        LinkRule::new(self.watchdog_budget_ms, self.link_rule, self.rate_hz).map_err(|e| {
-            ConfigError {
-                field: "link_rule",
-                why: e.to_string(),
-            }
-        })?;
-        validate_shared_settings(
-            self.rate_hz,
-            self.watchdog_budget_ms,
-            self.plant_substeps,
-            &self.publisher,
-            &self.teleop,
-        )
+        validate_shared_settings(&SharedSettings {
+            rate_hz: self.rate_hz,
+            watchdog_budget_ms: self.watchdog_budget_ms,
+            link_rule: self.link_rule,
+            plant_substeps: self.plant_substeps,
+            publisher: &self.publisher,
+            teleop: &self.teleop,
+        })
     }
 
     /// The phase lock of the control loop, `None` when `phase_lock_wait_us` is 0.
@@ -195,9 +192,20 @@ impl SlaveConfig {
     }
 }
 
+impl StationConfig for SlaveConfig {
+    fn rig_and_rate(&mut self) -> (&mut String, &mut u32) {
+        (&mut self.rig, &mut self.rate_hz)
+    }
+
+    fn check(&self) -> Result<(), ConfigError> {
+        self.validate()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use station_runtime::station::check_config_type;
 
     #[test]
     fn phase_lock_is_on_by_default_and_checked() {
@@ -228,15 +236,6 @@ mod tests {
     }
 
     #[test]
-    fn default_round_trips_through_toml_and_validates() {
-        let d = SlaveConfig::default();
-        d.validate().unwrap();
-        let text = toml::to_string_pretty(&d).unwrap();
-        let back: SlaveConfig = toml::from_str(&text).unwrap();
-        assert_eq!(back, d);
-    }
-
-    #[test]
     fn typos_and_bad_values_are_rejected() {
         assert!(toml::from_str::<SlaveConfig>("rate_hertz = 100").is_err());
         assert!(toml::from_str::<SlaveConfig>("[teleop]\nalign_tol = 1.0").is_err());
@@ -244,17 +243,11 @@ mod tests {
         assert!(c.validate().is_err());
         let c: SlaveConfig = toml::from_str("watchdog_budget_ms = 1.0").unwrap();
         assert!(c.validate().is_err());
-        assert!(toml::from_str::<SlaveConfig>("[publisher]\nspin = 1").is_err());
-        let c: SlaveConfig = toml::from_str("[publisher]\nspin_us = 20000").unwrap();
-        assert!(c.validate().is_err());
-        let c: SlaveConfig = toml::from_str("[publisher]\nspin_us = 200").unwrap();
-        c.validate().unwrap();
     }
 
     #[test]
-    fn shipped_example_config_loads() {
-        let text = include_str!("../slave.example.toml");
-        let c: SlaveConfig = toml::from_str(text).unwrap();
-        c.validate().unwrap();
+    fn default_example_and_publisher_section_check() {
+        let example = include_str!("../slave.example.toml");
+        check_config_type::<SlaveConfig>(example).unwrap();
     }
 }

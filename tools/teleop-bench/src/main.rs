@@ -53,6 +53,7 @@ use protocol::{
 };
 use serde::Serialize;
 use station_runtime::net::{NetArgs, Transport};
+use station_runtime::probe::{RoundTrips, read_round_trips, read_slave_samples, write_round_trips};
 use station_runtime::recorder::unix_time_ns;
 use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
 use station_runtime::station::{init_tracing, station_tokio_runtime, stop_on_signals, write_json};
@@ -288,34 +289,6 @@ fn payload_sizes() -> (usize, usize) {
     (sp, st)
 }
 
-/// Put times by `seq % SLOTS` (the master's table, same idea).
-struct SendTimes {
-    seq: Vec<AtomicU64>,
-    ns: Vec<AtomicU64>,
-}
-
-impl SendTimes {
-    const SLOTS: usize = 8192;
-
-    fn new() -> Self {
-        Self {
-            seq: (0..Self::SLOTS).map(|_| AtomicU64::new(0)).collect(),
-            ns: (0..Self::SLOTS).map(|_| AtomicU64::new(0)).collect(),
-        }
-    }
-
-    fn store(&self, seq: u64, t: u64) {
-        let i = (seq % Self::SLOTS as u64) as usize;
-        self.ns[i].store(t, Ordering::Relaxed);
-        self.seq[i].store(seq, Ordering::Release);
-    }
-
-    fn get(&self, seq: u64) -> Option<u64> {
-        let i = (seq % Self::SLOTS as u64) as usize;
-        (self.seq[i].load(Ordering::Acquire) == seq).then(|| self.ns[i].load(Ordering::Relaxed))
-    }
-}
-
 fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
@@ -335,26 +308,15 @@ async fn ping(a: PingArgs) -> Result<()> {
         .express(true)
         .await
         .map_err(zerr)?;
-    let times = Arc::new(SendTimes::new());
     let capacity = ((a.duration + 2.0) * f64::from(a.rate_hz)) as usize;
-    let samples = Arc::new(Mutex::new(Vec::<(u64, u64)>::with_capacity(capacity)));
-    let (sub_times, sub_samples) = (Arc::clone(&times), Arc::clone(&samples));
-    let last_ack = AtomicU64::new(0);
+    let times = Arc::new(RoundTrips::new(capacity));
+    let acks = Arc::clone(&times);
     let _sub = session
         .declare_subscriber(format!("{}/pong", a.key))
         .callback(move |sample| {
             let now = monotonic_ns();
             if let Ok(st) = decode_as::<SlaveState>(&sample.payload().to_bytes()) {
-                let ack = st.last_applied_setpoint_seq;
-                if ack != last_ack.swap(ack, Ordering::Relaxed) {
-                    if let Some(t) = sub_times.get(ack) {
-                        if let Ok(mut v) = sub_samples.lock() {
-                            if v.len() < v.capacity() {
-                                v.push((ack, now.saturating_sub(t)));
-                            }
-                        }
-                    }
-                }
+                acks.acked(st.last_applied_setpoint_seq, now);
             }
         })
         .await
@@ -374,6 +336,7 @@ async fn ping(a: PingArgs) -> Result<()> {
     }
     let rate = a.rate_hz;
     let duration = a.duration;
+    let sends = Arc::clone(&times);
     let rt_thread = std::thread::Builder::new().name("ping-rt".into()).spawn(
         move || -> Result<(u64, Percentiles)> {
             let mut rt = RtLoop::new(rate)?;
@@ -391,7 +354,7 @@ async fn ping(a: PingArgs) -> Result<()> {
                     let before = monotonic_ns();
                     if publisher.put(&buf[..n]).wait().is_ok() {
                         let after = monotonic_ns();
-                        times.store(seq, after);
+                        sends.sent(seq, after);
                         put_time.record_ns(after.saturating_sub(before));
                     } else {
                         put_errors += 1;
@@ -406,17 +369,13 @@ async fn ping(a: PingArgs) -> Result<()> {
         .await?
         .map_err(|_| anyhow::anyhow!("ping thread panicked"))??;
     tokio::time::sleep(Duration::from_millis(100)).await;
-    let samples = samples.lock().map(|v| v.clone()).unwrap_or_default();
+    let samples = times.take_samples();
     let _ = session.close().await;
     if put_errors > 0 {
         eprintln!("{put_errors} ping puts failed");
     }
     write_json(&a.out.with_extension("put.json"), &put_time)?;
-    let mut text = String::from("setpoint_seq,rtt_ns\n");
-    for (s, ns) in samples {
-        text.push_str(&format!("{s},{ns}\n"));
-    }
-    std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))
+    write_round_trips(&a.out, &samples).with_context(|| format!("writing {}", a.out.display()))
 }
 
 async fn pong(a: PongArgs) -> Result<()> {
@@ -513,14 +472,9 @@ fn wait_child(c: &mut std::process::Child, timeout: Duration, name: &str) -> Res
     }
 }
 
-fn read_csv(path: &Path) -> Result<Vec<Vec<Option<u64>>>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|f| f.parse().ok()).collect())
-        .collect())
+/// A samples CSV read by `read` (see `station_runtime::probe`), with the path in the error.
+fn read_samples<T>(path: &Path, read: fn(&Path) -> std::io::Result<Vec<T>>) -> Result<Vec<T>> {
+    read(path).with_context(|| format!("reading {}", path.display()))
 }
 
 /// `args` followed by `--transport` and a `--cfg KEY:VALUE` pair per `--cfg` of the
@@ -596,14 +550,10 @@ fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentil
     let first = (a.warmup * f64::from(a.rate_hz)) as u64;
     let put = pct(&read_json(&out.with_extension("put.json"))?);
     let pong_put = pct(&read_json(&dir.join(format!("pong-{tag}.put.json")))?);
-    let samples = read_csv(&out)?
+    let samples = read_samples(&out, read_round_trips)?
         .into_iter()
-        .filter_map(
-            |r| match (r.first().copied().flatten(), r.get(1).copied().flatten()) {
-                (Some(seq), Some(ns)) if seq > first => Some(ns),
-                _ => None,
-            },
-        )
+        .filter(|r| r.setpoint_seq > first)
+        .map(|r| r.rtt_ns)
         .collect();
     Ok((samples, put, pong_put))
 }
@@ -685,23 +635,19 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
         .with_context(|| format!("the master never reached ENABLED\n{}", master.logs()))?;
     let first_seq = (enabled_at * f64::from(a.rate_hz)).ceil() as u64 + 1;
     let mut rtt = HashMap::new();
-    for r in read_csv(&dir.join("master-samples.csv"))? {
-        if let (Some(seq), Some(ns)) = (r.first().copied().flatten(), r.get(1).copied().flatten()) {
-            if seq >= first_seq {
-                rtt.insert(seq, ns);
-            }
+    for r in read_samples(&dir.join("master-samples.csv"), read_round_trips)? {
+        if r.setpoint_seq >= first_seq {
+            rtt.insert(r.setpoint_seq, r.rtt_ns);
         }
     }
     let mut slave_map = HashMap::new();
     let mut parts = Vec::new();
-    for r in read_csv(&dir.join("slave-samples.csv"))? {
-        let g = |i: usize| r.get(i).copied().flatten();
-        if let (Some(seq), Some(w), Some(pr)) = (g(0), g(1), g(2)) {
-            if seq >= first_seq {
-                slave_map.insert(seq, (w, pr, g(3)));
-                if let (Some(wake), Some(put)) = (g(4), g(5)) {
-                    parts.push((wake, put));
-                }
+    for r in read_samples(&dir.join("slave-samples.csv"), read_slave_samples)? {
+        if r.setpoint_seq >= first_seq {
+            let (wait, processing) = (r.tick_wait_ns, r.processing_ns);
+            slave_map.insert(r.setpoint_seq, (wait, processing, r.handover_ns));
+            if let (Some(wake), Some(put)) = (r.handover_wake_ns, r.handover_put_ns) {
+                parts.push((wake, put));
             }
         }
     }
