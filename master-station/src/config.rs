@@ -157,42 +157,10 @@ impl Default for MasterConfig {
 
 pub use station_runtime::station::ConfigError;
 use station_runtime::station::{
-    SharedSettings, StationConfig, positive, validate_rig_and_rate, validate_shared_settings,
+    StationConfig, positive, validate_rig_and_rate, validate_shared_settings,
 };
 
 impl MasterConfig {
-    /// Checks every value.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        validate_rig_and_rate(&self.rig, self.rate_hz)?;
-        if self.record_decimation == 0 {
-            return Err(ConfigError {
-                field: "record_decimation",
-                why: "must be >= 1".into(),
-            });
-        }
-        positive("heartbeat_hz", self.heartbeat_hz)?;
-        positive("watchdog_budget_ms", self.watchdog_budget_ms)?;
-        positive("registration.motion_scale", self.registration.motion_scale)?;
-        positive("operator.kp_n_per_m", self.operator.kp_n_per_m)?;
-        positive("operator.kd_ns_per_m", self.operator.kd_ns_per_m)?;
-        positive("operator.speed_mps", self.operator.speed_mps)?;
-        let r = &self.registration;
-        if !(r.rotation_rad.is_finite() && r.offset_m.iter().all(|v| v.is_finite())) {
-            return Err(ConfigError {
-                field: "registration",
-                why: "rotation and offset must be finite".into(),
-            });
-        }
-        validate_shared_settings(&SharedSettings {
-            rate_hz: self.rate_hz,
-            watchdog_budget_ms: self.watchdog_budget_ms,
-            link_rule: self.link_rule,
-            plant_substeps: self.plant_substeps,
-            publisher: &self.publisher,
-            teleop: &self.teleop,
-        })
-    }
-
     /// The simulated operator along the configured path (the W path by default); `None`
     /// with an external device.
     pub fn operator(&self) -> anyhow::Result<Option<control::PacedOperator>> {
@@ -250,8 +218,28 @@ impl StationConfig for MasterConfig {
         (&mut self.rig, &mut self.rate_hz)
     }
 
-    fn check(&self) -> Result<(), ConfigError> {
-        self.validate()
+    fn validate(&self) -> Result<(), ConfigError> {
+        validate_rig_and_rate(&self.rig, self.rate_hz)?;
+        if self.record_decimation == 0 {
+            return Err(ConfigError {
+                field: "record_decimation",
+                why: "must be >= 1".into(),
+            });
+        }
+        positive("heartbeat_hz", self.heartbeat_hz)?;
+        positive("watchdog_budget_ms", self.watchdog_budget_ms)?;
+        positive("registration.motion_scale", self.registration.motion_scale)?;
+        positive("operator.kp_n_per_m", self.operator.kp_n_per_m)?;
+        positive("operator.kd_ns_per_m", self.operator.kd_ns_per_m)?;
+        positive("operator.speed_mps", self.operator.speed_mps)?;
+        let r = &self.registration;
+        if !(r.rotation_rad.is_finite() && r.offset_m.iter().all(|v| v.is_finite())) {
+            return Err(ConfigError {
+                field: "registration",
+                why: "rotation and offset must be finite".into(),
+            });
+        }
+        validate_shared_settings(&station_runtime::shared_settings!(self))
     }
 }
 

@@ -36,7 +36,7 @@ use protocol::StationRole;
 use protocol::keys::{self, Rig};
 use station_runtime::net::NetArgs;
 use station_runtime::probe::{RoundTrips, sample_capacity, write_round_trips};
-use station_runtime::skeleton::{ControlSpec, Station};
+use station_runtime::skeleton::{ControlSpec, Station, StepIo};
 use station_runtime::station::{StationArgs, configure, init_tracing, station_tokio_runtime};
 
 use crate::config::{Device, MasterConfig, Mode};
@@ -131,11 +131,8 @@ async fn run<const N: usize>(
         )
         .await?;
     let (setpoints, handovers) = step::setpoints(&mut st, channels, &round_trips, options).await?;
-    let rec = st.feeder(
-        "master-rec",
-        channels.zip(st.common_channels()),
-        step::record,
-    )?;
+    let every = config.record_decimation;
+    let rec = st.feeder("master-rec", channels, every, step::record)?;
 
     let flags = Arc::new(MasterFlags::default());
     let (state_key, tmi) = (keys::slave_state(&rig), config.mode == Mode::Tmi);
@@ -147,14 +144,8 @@ async fn run<const N: usize>(
     );
     let control = MasterControl {
         core,
-        slave: slave.reader,
-        counters: slave.counters,
-        commands,
-        peer: peer.clone(),
-        setpoints,
+        io: StepIo::new(slave, commands, peer.clone(), setpoints, rec),
         flags,
-        rec,
-        rec_decimation: u64::from(config.record_decimation),
     };
     let spec = ControlSpec {
         thread: "master-rt",

@@ -17,7 +17,6 @@ use protocol::keys;
 use protocol::{FaultReason, Message, OperatorCommand, Setpoint, SlaveState};
 use serde_json::json;
 use station_runtime::device::ExternalMasterDevice;
-use station_runtime::handover::{LatestReader, RingReceiver};
 use station_runtime::outbox::OutboxOptions;
 use station_runtime::probe::{Handovers, RoundTrips};
 use station_runtime::recorder::{
@@ -27,8 +26,7 @@ use station_runtime::recorder::{
 use station_runtime::records::{self, Field, Fields};
 use station_runtime::rt::{PhaseShift, Tick};
 use station_runtime::skeleton::{
-    Beat, CommonChannels, ControlStep, Input, InputSpec, Outlet, OutputSpec, PeerWatch, RecordTx,
-    Station,
+    Beat, CommonChannels, ControlStep, Input, InputSpec, Outlet, OutputSpec, Station, StepIo,
 };
 use station_runtime::station::RxCounters;
 use teleop::device::{MasterDevice, SimMasterDevice};
@@ -83,36 +81,30 @@ pub enum RecEvent {
     Transition(Transition),
 }
 
+impl From<Transition> for RecEvent {
+    fn from(t: Transition) -> Self {
+        Self::Transition(t)
+    }
+}
+
 /// The master's control step.
 pub struct MasterControl<const N: usize> {
     /// The control core.
     pub core: MasterCore<N>,
-    /// The latest slave state.
-    pub slave: LatestReader<SlaveState>,
-    /// Counters of the slave states (the delivery excess is taken every cycle).
-    pub counters: Arc<RxCounters>,
-    /// Operator commands.
-    pub commands: RingReceiver<OperatorCommand>,
-    /// The slave's liveliness.
-    pub peer: PeerWatch,
-    /// Setpoints out.
-    pub setpoints: Outlet<Setpoint>,
+    /// Slave states in, setpoints out, operator commands, the slave's liveliness, records.
+    pub io: StepIo<SlaveState, Setpoint, RecEvent>,
     /// Flags for the heartbeat task.
     pub flags: Arc<MasterFlags>,
-    /// Recorder events.
-    pub rec: RecordTx<RecEvent>,
-    /// Record a cycle every this many cycles.
-    pub rec_decimation: u64,
 }
 
 impl<const N: usize> ControlStep for MasterControl<N> {
     fn step(&mut self, tick: &Tick, _shift: &mut PhaseShift) -> TeleopState {
         let mut input = MasterInput {
             now_s: tick.wake_ns as f64 * 1e-9,
-            slave_gone: self.peer.is_gone(),
+            slave_gone: self.io.peer.is_gone(),
             ..MasterInput::default()
         };
-        while let Some(cmd) = self.commands.pop() {
+        while let Some(cmd) = self.io.commands.pop() {
             match cmd {
                 OperatorCommand::Engage => input.engage = true,
                 OperatorCommand::Disengage => input.disengage = true,
@@ -122,29 +114,27 @@ impl<const N: usize> ControlStep for MasterControl<N> {
                 OperatorCommand::SetNullSpaceMode(m) => input.set_mode = Some(m),
             }
         }
-        input.slave_delivery_excess_s = self.counters.take_delivery_excess_ns() as f64 * 1e-9;
-        let s = self.slave.read();
+        input.slave_delivery_excess_s = self.io.take_delivery_excess_s();
+        let s = self.io.input.read();
         if s.is_published() {
             input.slave = Some(s.value);
             input.slave_is_new = s.is_new;
             input.slave_arrival_s = s.stamp_ns as f64 * 1e-9;
         }
         let out = self.core.step(tick.t_s, &input, unix_time_ns());
-        self.setpoints.send(out.setpoint);
+        self.io.output.send(out.setpoint);
         let flags = &self.flags;
         flags.me_stale.store(out.slave_me_stale, Ordering::Relaxed);
         let peer_fault = self.core.machine().last_fault() == Some(TransitionReason::PeerFault);
         flags.peer_fault.store(peer_fault, Ordering::Relaxed);
-        if let Some(t) = out.transition {
-            self.rec.push(RecEvent::Transition(t));
-        }
-        if tick.cycle % self.rec_decimation == 0 {
-            self.rec.push(RecEvent::Tick(MasterTick {
-                t_s: tick.t_s,
+        let rec = |t_s, lateness_us| {
+            RecEvent::Tick(MasterTick {
+                t_s,
                 out,
-                lateness_us: tick.lateness_ns as f64 * 1e-3,
-            }));
-        }
+                lateness_us,
+            })
+        };
+        self.io.rec.push_cycle(tick, out.transition, rec);
         out.state
     }
 

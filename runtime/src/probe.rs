@@ -88,7 +88,43 @@ pub struct RoundTripSample {
 pub struct RoundTrips {
     send_times: SendTimes,
     last_ack: AtomicU64,
-    measured: Mutex<(LatencyHistogram, Vec<RoundTripSample>)>,
+    measured: Measured<RoundTripSample>,
+}
+
+/// The histogram of a summary and a preallocated store of samples (a full store drops).
+struct Measured<S> {
+    inner: Mutex<(LatencyHistogram, Vec<S>)>,
+}
+
+impl<S> Measured<S> {
+    fn new(sample_capacity: usize) -> Self {
+        Self {
+            inner: Mutex::new((LatencyHistogram::new(), Vec::with_capacity(sample_capacity))),
+        }
+    }
+
+    fn record(&self, ns: u64, sample: impl FnOnce() -> S) {
+        if let Ok(mut m) = self.inner.lock() {
+            m.0.record_ns(ns);
+            if m.1.len() < m.1.capacity() {
+                m.1.push(sample());
+            }
+        }
+    }
+
+    fn percentiles(&self) -> Percentiles {
+        self.inner
+            .lock()
+            .map(|m| m.0.percentiles())
+            .unwrap_or_default()
+    }
+
+    fn take(&self) -> Vec<S> {
+        self.inner
+            .lock()
+            .map(|mut m| std::mem::take(&mut m.1))
+            .unwrap_or_default()
+    }
 }
 
 impl RoundTrips {
@@ -98,7 +134,7 @@ impl RoundTrips {
         Self {
             send_times: SendTimes::new(),
             last_ack: AtomicU64::new(0),
-            measured: Mutex::new((LatencyHistogram::new(), Vec::with_capacity(sample_capacity))),
+            measured: Measured::new(sample_capacity),
         }
     }
 
@@ -117,32 +153,21 @@ impl RoundTrips {
             return;
         };
         let rtt_ns = now_ns.saturating_sub(t);
-        if let Ok(mut m) = self.measured.lock() {
-            m.0.record_ns(rtt_ns);
-            if m.1.len() < m.1.capacity() {
-                m.1.push(RoundTripSample {
-                    setpoint_seq: ack,
-                    rtt_ns,
-                });
-            }
-        }
+        self.measured.record(rtt_ns, || RoundTripSample {
+            setpoint_seq: ack,
+            rtt_ns,
+        });
     }
 
     /// Percentiles of the round trips so far, us.
     #[must_use]
     pub fn percentiles(&self) -> Percentiles {
-        self.measured
-            .lock()
-            .map(|m| m.0.percentiles())
-            .unwrap_or_default()
+        self.measured.percentiles()
     }
 
     /// The samples so far (taken: the probe keeps none).
     pub fn take_samples(&self) -> Vec<RoundTripSample> {
-        self.measured
-            .lock()
-            .map(|mut m| std::mem::take(&mut m.1))
-            .unwrap_or_default()
+        self.measured.take()
     }
 }
 
@@ -164,7 +189,7 @@ pub struct HandoverSample {
 /// The publisher hand-over probe of an outbox (control thread queued a frame -> its `put`
 /// returned): the histogram of the summary and, optionally, per-frame samples.
 pub struct Handovers {
-    measured: Mutex<(LatencyHistogram, Vec<HandoverSample>)>,
+    measured: Measured<HandoverSample>,
 }
 
 impl Handovers {
@@ -172,41 +197,30 @@ impl Handovers {
     #[must_use]
     pub fn new(sample_capacity: usize) -> Self {
         Self {
-            measured: Mutex::new((LatencyHistogram::new(), Vec::with_capacity(sample_capacity))),
+            measured: Measured::new(sample_capacity),
         }
     }
 
     /// Records `frame`, which went out as `sent` (on the publisher thread).
     pub fn record(&self, frame: &Frame, sent: &Sent) {
         let total_ns = sent.done_ns.saturating_sub(frame.queued_ns);
-        if let Ok(mut m) = self.measured.lock() {
-            m.0.record_ns(total_ns);
-            if m.1.len() < m.1.capacity() {
-                m.1.push(HandoverSample {
-                    state_seq: frame.seq,
-                    total_ns,
-                    wake_ns: sent.picked_ns.saturating_sub(frame.queued_ns),
-                    put_ns: sent.done_ns.saturating_sub(sent.picked_ns),
-                });
-            }
-        }
+        self.measured.record(total_ns, || HandoverSample {
+            state_seq: frame.seq,
+            total_ns,
+            wake_ns: sent.picked_ns.saturating_sub(frame.queued_ns),
+            put_ns: sent.done_ns.saturating_sub(sent.picked_ns),
+        });
     }
 
     /// Percentiles of the hand-overs so far, us.
     #[must_use]
     pub fn percentiles(&self) -> Percentiles {
-        self.measured
-            .lock()
-            .map(|m| m.0.percentiles())
-            .unwrap_or_default()
+        self.measured.percentiles()
     }
 
     /// The samples so far (taken: the probe keeps none).
     pub fn take_samples(&self) -> Vec<HandoverSample> {
-        self.measured
-            .lock()
-            .map(|mut m| std::mem::take(&mut m.1))
-            .unwrap_or_default()
+        self.measured.take()
     }
 }
 

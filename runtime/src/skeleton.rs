@@ -180,6 +180,7 @@ pub struct OutputSpec {
 /// The control thread's end of the recorder feeder's ring; does nothing when not recording.
 pub struct RecordTx<E> {
     tx: Option<RingSender<E>>,
+    every_cycles: u64,
 }
 
 impl<E> RecordTx<E> {
@@ -194,6 +195,72 @@ impl<E> RecordTx<E> {
         if let Some(tx) = &mut self.tx {
             tx.push(e);
         }
+    }
+
+    /// The records of the cycle `tick`: its `transition`, if any, and on every
+    /// `record_decimation`-th cycle the event `cycle(t_s, lateness_us)` builds.
+    pub fn push_cycle(
+        &mut self,
+        tick: &Tick,
+        transition: Option<Transition>,
+        cycle: impl FnOnce(f64, f64) -> E,
+    ) where
+        E: From<Transition>,
+    {
+        if self.tx.is_none() {
+            return;
+        }
+        if let Some(t) = transition {
+            self.push(E::from(t));
+        }
+        if tick.cycle % self.every_cycles.max(1) == 0 {
+            self.push(cycle(tick.t_s, tick.lateness_ns as f64 * 1e-3));
+        }
+    }
+}
+
+/// What a control step reads and writes through the skeleton: its input, the operator
+/// commands, the peer's liveliness, its output and its recorder events (all preallocated,
+/// all lock-free).
+pub struct StepIo<I: Copy + Send, O, E> {
+    /// Newest accepted input message, stamped with its arrival (`rt::monotonic_ns`).
+    pub input: LatestReader<I>,
+    /// The input's counters.
+    pub counters: Arc<RxCounters>,
+    /// Operator commands, oldest first.
+    pub commands: RingReceiver<OperatorCommand>,
+    /// The peer station's liveliness.
+    pub peer: PeerWatch,
+    /// The way out.
+    pub output: Outlet<O>,
+    /// Events for the recorder feeder.
+    pub rec: RecordTx<E>,
+}
+
+impl<I: Copy + Send, O, E> StepIo<I, O, E> {
+    /// Bundles the pieces.
+    #[must_use]
+    pub fn new(
+        input: Input<I>,
+        commands: RingReceiver<OperatorCommand>,
+        peer: PeerWatch,
+        output: Outlet<O>,
+        rec: RecordTx<E>,
+    ) -> Self {
+        Self {
+            input: input.reader,
+            counters: input.counters,
+            commands,
+            peer,
+            output,
+            rec,
+        }
+    }
+
+    /// The input's largest delivery excess since the previous call, s (lock-free).
+    #[must_use]
+    pub fn take_delivery_excess_s(&self) -> f64 {
+        self.counters.take_delivery_excess_ns() as f64 * 1e-9
     }
 }
 
@@ -569,15 +636,21 @@ impl Station {
 
     /// When recording (`channels` is `Some`): starts the recorder feeder thread `name`, which
     /// hands every event the control thread pushes into the returned [`RecordTx`] to
-    /// `on_event` (there building JSON is fine). Otherwise an inactive [`RecordTx`].
+    /// `on_event` with the station's and the common channels (there building JSON is fine); cycles are recorded every
+    /// `record_decimation` cycles ([`RecordTx::push_cycle`]). Otherwise an inactive
+    /// [`RecordTx`].
     pub fn feeder<E: Send + 'static, C: Send + 'static>(
         &mut self,
         name: &str,
         channels: Option<C>,
-        mut on_event: impl FnMut(&RecorderHandle, &C, E) + Send + 'static,
+        record_decimation: u32,
+        mut on_event: impl FnMut(&RecorderHandle, &(C, CommonChannels), E) + Send + 'static,
     ) -> Result<RecordTx<E>, StationError> {
-        let (Some(h), Some(ch)) = (self.recorder_handle(), channels) else {
-            return Ok(RecordTx { tx: None });
+        let (Some(h), Some(ch)) = (self.recorder_handle(), channels.zip(self.common)) else {
+            return Ok(RecordTx {
+                tx: None,
+                every_cycles: 1,
+            });
         };
         let (tx, rx) = handover::ring::<E>(RECORD_RING_SLOTS)
             .map_err(StationError::with("allocating the recorder ring"))?;
@@ -586,7 +659,10 @@ impl Station {
         })
         .map_err(StationError::with("spawning the recorder feeder"))?;
         self.threads.push(thread);
-        Ok(RecordTx { tx: Some(tx) })
+        Ok(RecordTx {
+            tx: Some(tx),
+            every_cycles: u64::from(record_decimation),
+        })
     }
 
     /// Where an external device on `joint_state` and `command` talks, its publisher thread

@@ -103,7 +103,7 @@ pub trait StationConfig: Serialize + serde::de::DeserializeOwned + Default {
     fn rig_and_rate(&mut self) -> (&mut String, &mut u32);
 
     /// Checks every value.
-    fn check(&self) -> Result<(), ConfigError>;
+    fn validate(&self) -> Result<(), ConfigError>;
 }
 
 /// Why [`configure`] gave no configuration to run with.
@@ -147,7 +147,7 @@ pub fn configure<C: StationConfig>(
         *rate_hz = hz;
     }
     own(&mut config);
-    config.check().map_err(ConfigureError::Invalid)?;
+    config.validate().map_err(ConfigureError::Invalid)?;
     check_duration(args.duration).map_err(ConfigureError::Duration)?;
     let rig = protocol::keys::Rig::new(config.rig_and_rate().0).map_err(ConfigureError::Rig)?;
     Ok(Some((config, rig)))
@@ -162,7 +162,7 @@ where
     C: StationConfig + PartialEq + std::fmt::Debug,
 {
     let d = C::default();
-    d.check()
+    d.validate()
         .map_err(|e| format!("the default is invalid: {e}"))?;
     let text = toml::to_string_pretty(&d).map_err(|e| e.to_string())?;
     let back: C = toml::from_str(&text).map_err(|e| e.to_string())?;
@@ -172,18 +172,18 @@ where
         ));
     }
     let c: C = toml::from_str(example).map_err(|e| format!("the example: {e}"))?;
-    c.check()
+    c.validate()
         .map_err(|e| format!("the example is invalid: {e}"))?;
     if toml::from_str::<C>("[publisher]\nspin = 1").is_ok() {
         return Err("`[publisher] spin` was accepted".into());
     }
     let spin = |us: u32| toml::from_str::<C>(&format!("[publisher]\nspin_us = {us}"));
-    if spin(20_000).map_err(|e| e.to_string())?.check().is_ok() {
+    if spin(20_000).map_err(|e| e.to_string())?.validate().is_ok() {
         return Err("`spin_us = 20000` was accepted".into());
     }
     spin(200)
         .map_err(|e| e.to_string())?
-        .check()
+        .validate()
         .map_err(|e| format!("`spin_us = 200` is invalid: {e}"))
 }
 
@@ -249,6 +249,21 @@ pub struct SharedSettings<'a> {
     pub publisher: &'a PublisherSettings,
     /// `[teleop]`.
     pub teleop: &'a TeleopConfig,
+}
+
+/// The [`SharedSettings`] of a station configuration `c` (whose fields have these names).
+#[macro_export]
+macro_rules! shared_settings {
+    ($c:expr) => {
+        $crate::station::SharedSettings {
+            rate_hz: $c.rate_hz,
+            watchdog_budget_ms: $c.watchdog_budget_ms,
+            link_rule: $c.link_rule,
+            plant_substeps: $c.plant_substeps,
+            publisher: &$c.publisher,
+            teleop: &$c.teleop,
+        }
+    };
 }
 
 /// The other checks every station configuration shares (after [`validate_rig_and_rate`] and

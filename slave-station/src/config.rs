@@ -111,34 +111,15 @@ impl Default for SlaveConfig {
 
 pub use station_runtime::station::ConfigError;
 use station_runtime::station::{
-    SharedSettings, StationConfig, positive, validate_rig_and_rate, validate_shared_settings,
+    StationConfig, positive, validate_rig_and_rate, validate_shared_settings,
 };
 
-impl SlaveConfig {
-    /// What the control core needs of this configuration.
-    #[must_use]
-    pub fn core_params(&self) -> teleop::slave::SlaveParams {
-        teleop::slave::SlaveParams {
-            rate_hz: self.rate_hz,
-            watchdog_budget_ms: self.watchdog_budget_ms,
-            link_rule: self.link_rule,
-            teleop: self.teleop,
-            align_speed_mps: self.align_speed_mps,
-            me_penalty_kp: self.me_penalty_kp,
-        }
+impl StationConfig for SlaveConfig {
+    fn rig_and_rate(&mut self) -> (&mut String, &mut u32) {
+        (&mut self.rig, &mut self.rate_hz)
     }
 
-    /// The joint PD of the simulated slave.
-    #[must_use]
-    pub fn pd(&self) -> control::JointPd<2> {
-        control::JointPd {
-            kp: control::nalgebra::SVector::from(self.pd_kp_nm_per_rad),
-            kd: control::nalgebra::SVector::from(self.pd_kd_nms_per_rad),
-        }
-    }
-
-    /// Checks every value; the watchdog budget must exceed two control periods.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    fn validate(&self) -> Result<(), ConfigError> {
         validate_rig_and_rate(&self.rig, self.rate_hz)?;
         if self.state_decimation == 0 || self.record_decimation == 0 {
             return Err(ConfigError {
@@ -171,14 +152,31 @@ impl SlaveConfig {
                 why: "must be finite".into(),
             });
         }
-        validate_shared_settings(&SharedSettings {
+        validate_shared_settings(&station_runtime::shared_settings!(self))
+    }
+}
+
+impl SlaveConfig {
+    /// What the control core needs of this configuration.
+    #[must_use]
+    pub fn core_params(&self) -> teleop::slave::SlaveParams {
+        teleop::slave::SlaveParams {
             rate_hz: self.rate_hz,
             watchdog_budget_ms: self.watchdog_budget_ms,
             link_rule: self.link_rule,
-            plant_substeps: self.plant_substeps,
-            publisher: &self.publisher,
-            teleop: &self.teleop,
-        })
+            teleop: self.teleop,
+            align_speed_mps: self.align_speed_mps,
+            me_penalty_kp: self.me_penalty_kp,
+        }
+    }
+
+    /// The joint PD of the simulated slave.
+    #[must_use]
+    pub fn pd(&self) -> control::JointPd<2> {
+        control::JointPd {
+            kp: control::nalgebra::SVector::from(self.pd_kp_nm_per_rad),
+            kd: control::nalgebra::SVector::from(self.pd_kd_nms_per_rad),
+        }
     }
 
     /// The phase lock of the control loop, `None` when `phase_lock_wait_us` is 0.
@@ -189,16 +187,6 @@ impl SlaveConfig {
         let period_ns = 1_000_000_000 / u64::from(self.rate_hz);
         let wait_ns = ((self.phase_lock_wait_us * 1e3) as u64).min(period_ns / 4);
         PhaseLock::new(period_ns, wait_ns).map(Some)
-    }
-}
-
-impl StationConfig for SlaveConfig {
-    fn rig_and_rate(&mut self) -> (&mut String, &mut u32) {
-        (&mut self.rig, &mut self.rate_hz)
-    }
-
-    fn check(&self) -> Result<(), ConfigError> {
-        self.validate()
     }
 }
 
@@ -237,12 +225,13 @@ mod tests {
 
     #[test]
     fn typos_and_bad_values_are_rejected() {
-        assert!(toml::from_str::<SlaveConfig>("rate_hertz = 100").is_err());
-        assert!(toml::from_str::<SlaveConfig>("[teleop]\nalign_tol = 1.0").is_err());
-        let c: SlaveConfig = toml::from_str("rig = \"a/b\"").unwrap();
-        assert!(c.validate().is_err());
-        let c: SlaveConfig = toml::from_str("watchdog_budget_ms = 1.0").unwrap();
-        assert!(c.validate().is_err());
+        for typo in ["rate_hertz = 100", "[teleop]\nalign_tol = 1.0"] {
+            assert!(toml::from_str::<SlaveConfig>(typo).is_err(), "{typo}");
+        }
+        for bad in ["rig = \"a/b\"", "watchdog_budget_ms = 1.0"] {
+            let c: SlaveConfig = toml::from_str(bad).unwrap();
+            assert!(c.validate().is_err(), "{bad}");
+        }
     }
 
     #[test]

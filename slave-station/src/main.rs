@@ -24,7 +24,7 @@ use protocol::{Setpoint, SlaveState, StationRole};
 use station_runtime::net::NetArgs;
 use station_runtime::probe::{sample_capacity, write_slave_samples};
 use station_runtime::records::ArrivedSetpoint;
-use station_runtime::skeleton::{ControlSpec, InputSpec, OutputSpec, Station};
+use station_runtime::skeleton::{ControlSpec, InputSpec, OutputSpec, Station, StepIo};
 use station_runtime::station::{StationArgs, configure, init_tracing, station_tokio_runtime};
 use teleop::gate::{RejectReason, StalenessFilter};
 use teleop::slave::SlaveCore;
@@ -32,10 +32,6 @@ use teleop::stats::LatencyHistogram;
 
 use crate::config::{Robot, SlaveConfig};
 use crate::step::{SlaveChannels, SlaveControl};
-
-/// A setpoint that took this much longer on the way than the fastest recent ones is stale
-/// (rejected as `stale`, never applied): it was queued behind an outage.
-const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
 
 /// Slave station of the teleoperation pair.
 #[derive(Debug, Parser)]
@@ -53,6 +49,10 @@ struct Cli {
     #[command(flatten)]
     net: NetArgs,
 }
+
+/// A setpoint that took this much longer on the way than the fastest recent ones is stale
+/// (rejected as `stale`, never applied): it was queued behind an outage.
+const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
 
 fn main() -> Result<()> {
     init_tracing();
@@ -117,26 +117,17 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         handover_samples: samples,
     };
     let (states, handovers) = st.output::<SlaveState>(spec, |_, _| {}).await?;
-    let rec = st.feeder(
-        "slave-rec",
-        channels.zip(st.common_channels()),
-        step::record,
-    )?;
+    let every = config.record_decimation;
+    let rec = st.feeder("slave-rec", channels, every, step::record)?;
 
     let core = step::core(&mut st, &config).await?;
     let phase_lock = config.phase_lock().context("phase_lock_wait_us")?;
     let phase_lock_wait_us = phase_lock.map(|l| l.target_wait_ns() as f64 * 1e-3);
     let control = SlaveControl {
         core,
-        setpoints: setpoints.reader,
-        counters: setpoints.counters,
-        commands,
-        peer,
-        states,
-        rec,
-        decimation: u64::from(config.state_decimation),
-        rec_decimation: u64::from(config.record_decimation),
+        io: StepIo::new(setpoints, commands, peer, states, rec),
         phase_lock,
+        decimation: u64::from(config.state_decimation),
         // Allocated here, not on the control thread.
         processing: LatencyHistogram::new(),
         samples: Vec::with_capacity(samples),

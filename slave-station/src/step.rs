@@ -6,15 +6,12 @@
 //! [`SlaveControl::step`] runs on the control thread: it must not allocate, lock or do I/O.
 //! Everything it touches is preallocated (the sample store has its room reserved).
 
-use std::sync::Arc;
-
 use anyhow::{Context, Result};
 use control::nalgebra::{SVector, Vector2};
 use protocol::keys;
 use protocol::{OperatorCommand, Setpoint, SlaveState};
 use serde_json::json;
 use station_runtime::device::ExternalSlaveRobot;
-use station_runtime::handover::{LatestReader, RingReceiver};
 use station_runtime::probe::SlaveSample;
 use station_runtime::recorder::{
     JsonType::{Boolean, Integer, Number, NumberArray, String as Str},
@@ -22,10 +19,7 @@ use station_runtime::recorder::{
 };
 use station_runtime::records::{self, ArrivedSetpoint, Field, Fields};
 use station_runtime::rt::{PhaseLock, PhaseShift, Tick, monotonic_ns};
-use station_runtime::skeleton::{
-    CommonChannels, ControlStep, Outlet, PeerWatch, RecordTx, Station,
-};
-use station_runtime::station::RxCounters;
+use station_runtime::skeleton::{CommonChannels, ControlStep, Station, StepIo};
 use teleop::device::{SimSlaveRobot, SlaveRobot};
 use teleop::link::{LinkHealthSnapshot, LinkRule};
 use teleop::machine::{TeleopState, Transition};
@@ -61,28 +55,22 @@ pub enum RecEvent {
     Transition(Transition),
 }
 
+impl From<Transition> for RecEvent {
+    fn from(t: Transition) -> Self {
+        Self::Transition(t)
+    }
+}
+
 /// The slave's control step.
 pub struct SlaveControl {
     /// The control core.
     pub core: SlaveCore,
-    /// The latest setpoint.
-    pub setpoints: LatestReader<Setpoint>,
-    /// Counters of the setpoints (the delivery excess is taken every cycle).
-    pub counters: Arc<RxCounters>,
-    /// Operator commands.
-    pub commands: RingReceiver<OperatorCommand>,
-    /// The master's liveliness.
-    pub peer: PeerWatch,
-    /// States out.
-    pub states: Outlet<SlaveState>,
-    /// Recorder events.
-    pub rec: RecordTx<RecEvent>,
-    /// Publish a state every this many cycles.
-    pub decimation: u64,
-    /// Record a cycle every this many cycles.
-    pub rec_decimation: u64,
+    /// Setpoints in, states out, operator commands, the master's liveliness, records.
+    pub io: StepIo<Setpoint, SlaveState, RecEvent>,
     /// Phase lock to the setpoints' arrival.
     pub phase_lock: Option<PhaseLock>,
+    /// Publish a state every this many cycles.
+    pub decimation: u64,
     /// Setpoint read at the tick -> state handed to the outbox.
     pub processing: LatencyHistogram,
     /// Per-setpoint samples for `--latency-samples` (room reserved; never grows).
@@ -96,13 +84,13 @@ impl ControlStep for SlaveControl {
             setpoint_is_new: false,
             arrival_s: 0.0,
             now_s: tick.wake_ns as f64 * 1e-9,
-            master_gone: self.peer.is_gone(),
+            master_gone: self.io.peer.is_gone(),
             fault_reset: false,
             disengage: false,
-            delivery_excess_s: self.counters.take_delivery_excess_ns() as f64 * 1e-9,
+            delivery_excess_s: self.io.take_delivery_excess_s(),
             now_unix_ns: unix_time_ns(),
         };
-        while let Some(cmd) = self.commands.pop() {
+        while let Some(cmd) = self.io.commands.pop() {
             match cmd {
                 OperatorCommand::ResetFault => input.fault_reset = true,
                 OperatorCommand::Disengage => input.disengage = true,
@@ -110,7 +98,7 @@ impl ControlStep for SlaveControl {
             }
         }
         let core = &mut self.core;
-        let s = self.setpoints.read();
+        let s = self.io.input.read();
         // (setpoint seq, when it was read, how long it waited for this tick)
         let mut applied: Option<(u64, u64, u64)> = None;
         if s.is_published() {
@@ -145,20 +133,20 @@ impl ControlStep for SlaveControl {
                     });
                 }
             }
-            self.states.send(msg);
-            self.rec.push(RecEvent::Tx(msg));
+            self.io.output.send(msg);
+            self.io.rec.push(RecEvent::Tx(msg));
         }
-        if let Some(t) = out.transition {
-            self.rec.push(RecEvent::Transition(t));
-        }
-        if tick.cycle % self.rec_decimation == 0 {
-            self.rec.push(RecEvent::Tick(SlaveTick {
-                t_s: tick.t_s,
-                out,
-                lateness_us: tick.lateness_ns as f64 * 1e-3,
-                last_seq: self.core.last_applied_seq,
-            }));
-        }
+        let last_seq = self.core.last_applied_seq;
+        self.io
+            .rec
+            .push_cycle(tick, out.transition, |t_s, lateness_us| {
+                RecEvent::Tick(SlaveTick {
+                    t_s,
+                    out,
+                    lateness_us,
+                    last_seq,
+                })
+            });
         out.state
     }
 
@@ -212,6 +200,16 @@ station_runtime::record_channels! {
     }
 }
 
+/// The feeder's work: one recorder message per event.
+pub fn record(h: &RecorderHandle, ch: &(SlaveChannels, CommonChannels), ev: RecEvent) {
+    let now = unix_time_ns();
+    match ev {
+        RecEvent::Tx(s) => ch.0.state_tx.submit(h, now, &s),
+        RecEvent::Tick(t) => ch.0.internal.submit(h, now, &t),
+        RecEvent::Transition(t) => ch.1.transitions.submit(h, now, &t),
+    }
+}
+
 /// `/slave/internal`: one control cycle.
 pub const INTERNAL: &Fields<SlaveTick> = &[
     Field::new("t_s", Number, |t| json!(t.t_s)),
@@ -232,13 +230,3 @@ pub const INTERNAL: &Fields<SlaveTick> = &[
     Field::new("lateness_us", Number, |t| json!(t.lateness_us)),
     Field::new("last_applied_setpoint_seq", Integer, |t| json!(t.last_seq)),
 ];
-
-/// The feeder's work: one recorder message per event.
-pub fn record(h: &RecorderHandle, ch: &(SlaveChannels, CommonChannels), ev: RecEvent) {
-    let now = unix_time_ns();
-    match ev {
-        RecEvent::Tick(t) => ch.0.internal.submit(h, now, &t),
-        RecEvent::Tx(s) => ch.0.state_tx.submit(h, now, &s),
-        RecEvent::Transition(t) => ch.1.transitions.submit(h, now, &t),
-    }
-}
