@@ -14,10 +14,11 @@
 //!                    ControlStep, then the orderly shutdown -> Finished (summary pieces)
 //! ```
 //!
-//! The control thread only touches what the step owns ([`Input::reader`], the command ring,
-//! [`PeerWatch`], [`Outlet`], [`RecordTx`]) and the lock-free cells the skeleton gives it:
-//! all preallocated, none of them allocates, locks or does I/O. This module must not put
-//! anything else on that thread; zenoh, the recorder and logging stay on the other threads.
+//! The control thread only touches what the step owns (its core and its [`StepIo`]: the input's
+//! [`LatestReader`], the command ring, [`PeerWatch`], [`Outlet`], [`RecordTx`]) and the
+//! lock-free cells the skeleton gives it (the announced state, the link health): all
+//! preallocated, none of them allocates, locks or does I/O. This module must not put anything
+//! else on that thread; zenoh, the recorder, JSON and logging stay on the other threads.
 
 use std::marker::PhantomData;
 use std::ops::ControlFlow;
@@ -951,4 +952,72 @@ pub fn finish_summary(
     crate::station::write_transitions(&mut text, machine.state(), &machine.log().to_vec());
     print_ignoring_broken_pipe(&text);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn announced_states_survive_the_cell() {
+        for s in STATE_NAMES {
+            assert_eq!(state_of(state_index(s)), s);
+        }
+        assert_eq!(state_of(200), TeleopState::Fault);
+    }
+
+    #[derive(Debug, PartialEq)]
+    enum Ev {
+        Cycle(f64),
+        Transition,
+    }
+
+    impl From<Transition> for Ev {
+        fn from(_: Transition) -> Self {
+            Self::Transition
+        }
+    }
+
+    fn tick(cycle: u64) -> Tick {
+        Tick {
+            cycle,
+            index: cycle,
+            t_s: cycle as f64 * 1e-3,
+            dt_s: 1e-3,
+            deadline_ns: 0,
+            wake_ns: 0,
+            lateness_ns: 2_000,
+            overruns: 0,
+        }
+    }
+
+    #[test]
+    fn cycles_are_decimated_transitions_are_not_and_an_inactive_tx_records_nothing() {
+        let (tx, mut rx) = handover::ring::<Ev>(16).unwrap();
+        let mut rec = RecordTx {
+            tx: Some(tx),
+            every_cycles: 2,
+        };
+        let t = Transition {
+            t_s: 0.0,
+            from: TeleopState::Disabled,
+            to: TeleopState::Aligning,
+            reason: teleop::machine::TransitionReason::OperatorEngage,
+        };
+        for cycle in 0..3 {
+            let transition = (cycle == 1).then_some(t);
+            rec.push_cycle(&tick(cycle), transition, |_, lateness_us| {
+                Ev::Cycle(lateness_us)
+            });
+        }
+        let mut got = Vec::new();
+        rx.drain(|e| got.push(e));
+        assert_eq!(got, [Ev::Cycle(2.0), Ev::Transition, Ev::Cycle(2.0)]);
+        let mut off: RecordTx<Ev> = RecordTx {
+            tx: None,
+            every_cycles: 1,
+        };
+        assert!(!off.is_on());
+        off.push_cycle(&tick(0), Some(t), |_, _| unreachable!());
+    }
 }
