@@ -185,6 +185,16 @@ pub struct RecordTx<E> {
 }
 
 impl<E> RecordTx<E> {
+    /// Records into `tx` (whose receiver some feeder drains), cycles every
+    /// `record_decimation` cycles; [`Station::feeder`] makes one with its feeder thread.
+    #[must_use]
+    pub fn with_ring(tx: RingSender<E>, record_decimation: u32) -> Self {
+        Self {
+            tx: Some(tx),
+            every_cycles: u64::from(record_decimation),
+        }
+    }
+
     /// Whether a recording is being made.
     #[must_use]
     pub const fn is_on(&self) -> bool {
@@ -660,10 +670,7 @@ impl Station {
         })
         .map_err(StationError::with("spawning the recorder feeder"))?;
         self.threads.push(thread);
-        Ok(RecordTx {
-            tx: Some(tx),
-            every_cycles: u64::from(record_decimation),
-        })
+        Ok(RecordTx::with_ring(tx, record_decimation))
     }
 
     /// Where an external device on `joint_state` and `command` talks, its publisher thread

@@ -1,6 +1,7 @@
 //! The control-thread path must not allocate in steady state: the teleop state machine, the
 //! clutch, the link rule (`LinkMonitor`), the latest-value buffer, the event ring, the latency
-//! histogram, the loop itself, and both stations' control cores (master and slave steps on
+//! histogram, the loop itself, the skeleton's step I/O (`RecordTx`, `PeerWatch`), and both
+//! stations' control cores (master and slave steps on
 //! simulated devices, through `teleop::pair::LoopbackPair`). A counting global allocator counts allocations made by the current thread while
 //! counting is switched on (other test threads do not disturb it).
 #![allow(clippy::unwrap_used)]
@@ -271,4 +272,53 @@ fn rt_loop_does_not_allocate_while_running() {
     });
     assert_eq!(n, 0, "the loop allocated {n} times");
     assert_eq!(stats.unwrap().cycles, 501);
+}
+
+#[test]
+fn skeleton_step_io_steady_state_allocates_nothing() {
+    use station_runtime::skeleton::{PeerWatch, RecordTx};
+    use teleop::machine::{TeleopState, TransitionReason};
+
+    #[derive(Clone, Copy)]
+    enum Ev {
+        Cycle(f64),
+        Transition(Transition),
+    }
+    impl From<Transition> for Ev {
+        fn from(t: Transition) -> Self {
+            Self::Transition(t)
+        }
+    }
+    let (tx, mut rx) = ring::<Ev>(64).unwrap();
+    let mut rec = RecordTx::with_ring(tx, 3);
+    let peer = PeerWatch::default();
+    let transition = Transition {
+        t_s: 0.0,
+        from: TeleopState::Disabled,
+        to: TeleopState::Aligning,
+        reason: TransitionReason::OperatorEngage,
+    };
+    let mut rt = RtLoop::new(10_000).unwrap();
+    let (mut cycles, mut transitions, mut gone, mut last_t_s) = (0u64, 0u64, 0u64, 0.0);
+    let n = allocations_during(|| {
+        let _ = rt.run(|tick| {
+            if tick.cycle >= 2_000 {
+                return ControlFlow::Break(());
+            }
+            gone += u64::from(peer.is_gone());
+            let t = (tick.cycle % 100 == 0).then_some(transition);
+            rec.push_cycle(tick, t, |t_s, _| Ev::Cycle(t_s));
+            rx.drain(|e| match e {
+                Ev::Cycle(t_s) => {
+                    cycles += 1;
+                    last_t_s = t_s;
+                }
+                Ev::Transition(t) => transitions += u64::from(t.to == TeleopState::Aligning),
+            });
+            ControlFlow::Continue(())
+        });
+    });
+    assert_eq!(n, 0, "the skeleton's step I/O allocated {n} times");
+    assert_eq!((cycles, transitions, gone), (667, 20, 0));
+    assert!(last_t_s > 0.19, "{last_t_s}");
 }
