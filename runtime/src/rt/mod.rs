@@ -23,7 +23,6 @@
 
 mod phase;
 mod settings;
-mod sys;
 
 use std::io;
 use std::ops::ControlFlow;
@@ -263,10 +262,10 @@ impl RtLoop {
         self.lateness.reset();
         // The default 50 us timer slack would show up as lateness on every tick. Failing to
         // lower it only costs precision, so it is not an error.
-        let _ = sys::set_timer_slack_ns(1);
+        let _ = rt_sys::set_timer_slack_ns(1);
         let period_s = 1.0 / f64::from(self.rate_hz);
         let max_shift_ns = i64::try_from(self.offset_ns(1) / 4).unwrap_or(i64::MAX);
-        let mut start = sys::now_ns();
+        let mut start = rt_sys::now_ns();
         let mut k: u64 = 0;
         let mut prev_k: Option<u64> = None;
         let mut cycles: u64 = 0;
@@ -276,8 +275,8 @@ impl RtLoop {
         let mut total_shift_ns: i64 = 0;
         loop {
             let deadline = start.saturating_add(self.offset_ns(k));
-            sys::sleep_until_ns(deadline);
-            let wake = sys::now_ns();
+            rt_sys::sleep_until_ns(deadline);
+            let wake = rt_sys::now_ns();
             if self.stop.is_stopped() {
                 break;
             }
@@ -300,7 +299,7 @@ impl RtLoop {
                 break;
             }
             let next = k.saturating_add(1);
-            let now = sys::now_ns();
+            let now = rt_sys::now_ns();
             if now > start.saturating_add(self.offset_ns(next)) {
                 overruns += 1;
                 let skip_to = self.next_index_after(now.saturating_sub(start)).max(next);
@@ -346,7 +345,7 @@ impl PhaseShift {
 /// control thread without a syscall-heavy `SystemTime`.
 #[must_use]
 pub fn monotonic_ns() -> u64 {
-    sys::now_ns()
+    rt_sys::now_ns()
 }
 
 #[cfg(test)]

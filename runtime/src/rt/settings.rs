@@ -6,7 +6,6 @@ use std::io;
 use serde::{Deserialize, Serialize};
 
 use super::RtError;
-use super::sys;
 
 /// Real-time settings read from a station's config file; everything is off by default.
 ///
@@ -100,12 +99,12 @@ fn os_error(op: &'static str, hint: &'static str, source: io::Error) -> RtError 
 /// Fails with [`RtError::InvalidPriority`] outside the OS range (1..=99 on Linux) and with
 /// [`RtError::PermissionDenied`] without root, CAP_SYS_NICE or a sufficient RLIMIT_RTPRIO.
 pub fn set_fifo_priority(priority: u8) -> Result<(), RtError> {
-    let (min, max) = sys::fifo_priority_range();
+    let (min, max) = rt_sys::fifo_priority_range();
     let p = i32::from(priority);
     if p < min || p > max {
         return Err(RtError::InvalidPriority { priority, min, max });
     }
-    sys::set_fifo_priority(p).map_err(|e| {
+    rt_sys::set_fifo_priority(p).map_err(|e| {
         os_error(
             "pthread_setschedparam(SCHED_FIFO)",
             "run as root, grant CAP_SYS_NICE (docker: --cap-add SYS_NICE) or raise RLIMIT_RTPRIO",
@@ -116,7 +115,7 @@ pub fn set_fifo_priority(priority: u8) -> Result<(), RtError> {
 
 /// Locks all current and future pages of the process in RAM (process-wide).
 pub fn lock_memory() -> Result<(), RtError> {
-    sys::lock_all_memory().map_err(|e| {
+    rt_sys::lock_all_memory().map_err(|e| {
         os_error(
             "mlockall(MCL_CURRENT|MCL_FUTURE)",
             "run as root, grant CAP_IPC_LOCK or raise RLIMIT_MEMLOCK (ulimit -l)",
@@ -134,13 +133,13 @@ pub fn pin_to_cpus(cpus: &[usize]) -> Result<(), RtError> {
     if cpus.is_empty() {
         return Err(RtError::EmptyCpuSet);
     }
-    if let Some(&cpu) = cpus.iter().find(|&&c| c >= sys::CPU_SET_CAPACITY) {
+    if let Some(&cpu) = cpus.iter().find(|&&c| c >= rt_sys::CPU_SET_CAPACITY) {
         return Err(RtError::InvalidCpu {
             cpu,
-            capacity: sys::CPU_SET_CAPACITY,
+            capacity: rt_sys::CPU_SET_CAPACITY,
         });
     }
-    sys::set_affinity(cpus).map_err(|e| {
+    rt_sys::set_affinity(cpus).map_err(|e| {
         os_error(
             "sched_setaffinity",
             "the CPU list must be within the process's allowed cpuset",
@@ -151,7 +150,7 @@ pub fn pin_to_cpus(cpus: &[usize]) -> Result<(), RtError> {
 
 /// CPUs the calling thread may run on.
 pub fn current_cpus() -> Result<Vec<usize>, RtError> {
-    sys::current_affinity().map_err(|e| os_error("sched_getaffinity", "", e))
+    rt_sys::current_affinity().map_err(|e| os_error("sched_getaffinity", "", e))
 }
 
 /// Applies every requested setting to the **calling** thread (call it first thing on the control
