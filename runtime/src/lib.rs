@@ -30,6 +30,3 @@ pub mod records;
 pub mod rt;
 pub mod skeleton;
 pub mod station;
-
-pub use recorder::{ChannelId, Recorder, RecorderHandle, read_recording, read_summary};
-pub use rt::{LoopStats, RtLoop, RtSettings, StopFlag, Tick, apply_rt_settings};

@@ -246,7 +246,7 @@ pub async fn declare_rt_publisher(
 
 /// A publisher for the station's heartbeat and link health: never blocks, below the control
 /// data's priority.
-pub async fn declare_status_publisher(
+pub(crate) async fn declare_status_publisher(
     session: &zenoh::Session,
     key: &str,
 ) -> Result<zenoh::pubsub::Publisher<'static>, String> {

@@ -28,7 +28,7 @@ use crate::rt::StopFlag;
 /// One encoded message and the index of the publisher it goes out on.
 #[derive(Clone, Copy)]
 pub struct Frame {
-    /// Index into the publisher list given to [`spawn_outbox`].
+    /// Index into the publisher list given to [`spawn_outbox_with`].
     pub topic: u8,
     /// Encoded length.
     pub len: u16,
@@ -49,7 +49,7 @@ impl Frame {
     }
 }
 
-/// When a frame went out, passed to the `on_sent` hook of [`spawn_outbox`].
+/// When a frame went out, passed to the `on_sent` hook of [`spawn_outbox_with`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Sent {
     /// UNIX time when the `put` returned, ns (for the messages' clocks).
@@ -293,25 +293,10 @@ impl PublisherSettings {
     }
 }
 
-/// Starts the publisher thread for `publishers` (indexed by [`Frame::topic`]), parked between
-/// frames ([`OutboxWait::Park`]). `on_sent` runs on the publisher thread after each put with
-/// the frame and when it went out ([`Sent`]). The thread drains the ring and exits once
-/// `stop` is raised.
-pub fn spawn_outbox<F>(
-    name: &str,
-    publishers: Vec<Publisher<'static>>,
-    capacity: usize,
-    stop: StopFlag,
-    on_sent: F,
-) -> std::io::Result<(OutboxSender, JoinHandle<()>)>
-where
-    F: FnMut(&Frame, &Sent) + Send + 'static,
-{
-    let options = OutboxOptions::default();
-    spawn_outbox_with(name, publishers, capacity, stop, options, on_sent)
-}
-
-/// [`spawn_outbox`] with a wait strategy and CPU placement. A pinning the OS refuses is logged
+/// Starts the publisher thread for `publishers` (indexed by [`Frame::topic`]), waiting and
+/// placed as `options` say. `on_sent` runs on the publisher thread after each put with the
+/// frame and when it went out ([`Sent`]). The thread drains the ring and exits once `stop` is
+/// raised. A pinning the OS refuses is logged
 /// (`tracing::warn!`) and the thread runs unpinned.
 pub fn spawn_outbox_with<F>(
     name: &str,

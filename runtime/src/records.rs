@@ -107,7 +107,7 @@ impl<T> RecordChannel<T> {
 ///     }
 /// }
 /// let dir = tempfile::tempdir().unwrap();
-/// let r = station_runtime::Recorder::create(dir.path().join("x.mcap")).unwrap();
+/// let r = station_runtime::recorder::Recorder::create(dir.path().join("x.mcap")).unwrap();
 /// let ch: Channels = Channels::add(&r).unwrap();
 /// let _: RecordChannel<protocol::SlaveState> = ch.state_tx;
 /// ```

@@ -53,13 +53,13 @@ use crate::station::{
 };
 
 /// The control thread hands the link health to the heartbeat task every this many cycles.
-pub const HEALTH_EVERY_CYCLES: u64 = 10;
+pub(crate) const HEALTH_EVERY_CYCLES: u64 = 10;
 
 /// Slots of a [`RecordTx`] ring (control thread -> recorder feeder).
-pub const RECORD_RING_SLOTS: usize = 16_384;
+pub(crate) const RECORD_RING_SLOTS: usize = 16_384;
 
 /// Frames an [`Outlet`]'s ring holds.
-pub const OUTBOX_SLOTS: usize = 1024;
+pub(crate) const OUTBOX_SLOTS: usize = 1024;
 
 /// Something the skeleton could not set up or finish; `context` says what it was doing.
 #[derive(Debug, thiserror::Error)]

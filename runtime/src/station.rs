@@ -81,7 +81,7 @@ pub enum ConfigFileError {
 
 /// A station's configuration: the TOML file at `path` (unknown fields rejected by `T`), or
 /// `T::default()` without one. Values are not checked here (the config's `validate` does).
-pub fn load_config<T>(path: Option<&std::path::Path>) -> Result<T, ConfigFileError>
+pub(crate) fn load_config<T>(path: Option<&std::path::Path>) -> Result<T, ConfigFileError>
 where
     T: serde::de::DeserializeOwned + Default,
 {
@@ -189,7 +189,7 @@ where
 }
 
 /// A `--duration` flag: absent, or finite and positive seconds.
-pub fn check_duration(duration_s: Option<f64>) -> Result<(), ConfigError> {
+pub(crate) fn check_duration(duration_s: Option<f64>) -> Result<(), ConfigError> {
     match duration_s {
         Some(d) if !(d.is_finite() && d > 0.0) => Err(ConfigError {
             field: "--duration",
@@ -226,7 +226,7 @@ pub fn validate_rig_and_rate(rig: &str, rate_hz: u32) -> Result<(), ConfigError>
         field: "rig",
         why: e.to_string(),
     })?;
-    if rate_hz == 0 || rate_hz > crate::RtLoop::MAX_RATE_HZ {
+    if rate_hz == 0 || rate_hz > crate::rt::RtLoop::MAX_RATE_HZ {
         return Err(ConfigError {
             field: "rate_hz",
             why: format!("must be 1..=20000, got {rate_hz}"),
@@ -388,7 +388,7 @@ pub struct LinkSummary {
 /// Logs the first occurrence of a repeated problem at once, then at most one line per
 /// `interval` saying how many more happened ("one line per burst").
 #[derive(Debug)]
-pub struct BurstLog {
+pub(crate) struct BurstLog {
     interval: Duration,
     last: Option<Instant>,
     suppressed: u64,
@@ -424,7 +424,7 @@ impl BurstLog {
 
 /// Default log filter: the stations' own warnings only. Zenoh's internal logs (e.g. its
 /// shutdown chatter) stay off unless `RUST_LOG` asks for them; its failures reach us as errors.
-pub const DEFAULT_LOG_FILTER: &str =
+pub(crate) const DEFAULT_LOG_FILTER: &str =
     "off,master_station=warn,slave_station=warn,station_runtime=warn,integration_tests=warn";
 
 /// Installs a `tracing` subscriber on stderr: [`DEFAULT_LOG_FILTER`] unless `RUST_LOG` is set.
@@ -456,7 +456,7 @@ pub fn stop_on_signals(stop: StopFlag) -> std::io::Result<()> {
 }
 
 /// Prints `text` on stdout; a closed pipe (`| head`) is not an error worth a panic.
-pub fn print_ignoring_broken_pipe(text: &str) {
+pub(crate) fn print_ignoring_broken_pipe(text: &str) {
     use std::io::Write as _;
     let mut out = std::io::stdout().lock();
     let _ = out.write_all(text.as_bytes());
@@ -470,34 +470,13 @@ pub fn write_json(path: &std::path::Path, value: &impl Serialize) -> std::io::Re
 }
 
 /// How often the thread of [`spawn_recorder_feeder`] drains its ring.
-pub const FEEDER_PERIOD: Duration = Duration::from_millis(20);
+pub(crate) const FEEDER_PERIOD: Duration = Duration::from_millis(20);
 
 /// Spawns the thread (named `name`) that turns the control thread's `Copy` events into
 /// recorder messages: every [`FEEDER_PERIOD`] it hands everything queued in `rx` to
 /// `on_event`, until `stop` is raised, and then drains once more so nothing queued before the
 /// stop is lost. `on_event` runs on that thread, where building JSON and allocating are fine.
-///
-/// ```
-/// use station_runtime::handover;
-/// use station_runtime::rt::StopFlag;
-/// use station_runtime::station::spawn_recorder_feeder;
-/// use std::sync::{Arc, Mutex};
-///
-/// let (mut tx, rx) = handover::ring::<u32>(8).unwrap();
-/// let seen = Arc::new(Mutex::new(Vec::new()));
-/// let stop = StopFlag::new();
-/// let sink = Arc::clone(&seen);
-/// let feeder = spawn_recorder_feeder("rec", rx, stop.clone(), move |v| {
-///     sink.lock().unwrap().push(v)
-/// })
-/// .unwrap();
-/// tx.push(1);
-/// tx.push(2);
-/// stop.stop();
-/// feeder.join().unwrap();
-/// assert_eq!(*seen.lock().unwrap(), [1, 2]);
-/// ```
-pub fn spawn_recorder_feeder<E: Send + 'static>(
+pub(crate) fn spawn_recorder_feeder<E: Send + 'static>(
     name: &str,
     mut rx: RingReceiver<E>,
     stop: StopFlag,
@@ -516,19 +495,11 @@ pub fn spawn_recorder_feeder<E: Send + 'static>(
 
 /// Appends the summary's state lines to `text`: `states    final <state>; transitions:` and
 /// one `  <t_s> s  <from> -> <to> (<reason>)` line per transition.
-///
-/// ```
-/// use protocol::TeleopState as S;
-/// use teleop::machine::{Transition, TransitionReason as R};
-/// let mut text = String::new();
-/// let t = Transition { t_s: 1.5, from: S::Disabled, to: S::Aligning, reason: R::OperatorEngage };
-/// station_runtime::station::write_transitions(&mut text, S::Aligning, &[t]);
-/// assert_eq!(
-///     text,
-///     "states    final aligning; transitions:\n     1.500 s  disabled -> aligning (operator_engage)\n"
-/// );
-/// ```
-pub fn write_transitions(text: &mut String, final_state: TeleopState, transitions: &[Transition]) {
+pub(crate) fn write_transitions(
+    text: &mut String,
+    final_state: TeleopState,
+    transitions: &[Transition],
+) {
     use std::fmt::Write as _;
     let _ = writeln!(text, "states    final {final_state}; transitions:");
     for t in transitions {
@@ -543,7 +514,7 @@ pub fn write_transitions(text: &mut String, final_state: TeleopState, transition
 /// The heartbeat task's side of the link rule: turns the control thread's
 /// [`LinkHealthSnapshot`]s into [`protocol::LinkHealth`] messages and says once, in the log,
 /// when the host becomes too noisy for the configured budget and when it is quiet again.
-pub struct LinkHealthReporter {
+pub(crate) struct LinkHealthReporter {
     role: protocol::StationRole,
     peer: &'static str,
     seq: u64,
@@ -617,7 +588,7 @@ impl LinkHealthReporter {
 /// The summary's line about the link rule, e.g. `link rule budget 20 ms (in force 20-49 ms,
 /// adaptive up to 100 ms); host too noisy for 12.3 s; stalls: own 31.2 ms, master 27.0 ms;
 /// 41 gaps coasted (longest 18.2 ms)`.
-pub fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &str) {
+pub(crate) fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &str) {
     use std::fmt::Write as _;
     let adapt = if stats.adaptive {
         format!("adaptive up to {:.0} ms", stats.budget_max_ms)
@@ -648,6 +619,41 @@ pub fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &str) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_feeder_drains_everything_queued_before_the_stop() {
+        use std::sync::{Arc, Mutex};
+        let (mut tx, rx) = crate::handover::ring::<u32>(8).unwrap();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let stop = StopFlag::new();
+        let sink = Arc::clone(&seen);
+        let feeder = spawn_recorder_feeder("rec", rx, stop.clone(), move |v| {
+            sink.lock().unwrap().push(v)
+        })
+        .unwrap();
+        tx.push(1);
+        tx.push(2);
+        stop.stop();
+        feeder.join().unwrap();
+        assert_eq!(*seen.lock().unwrap(), [1, 2]);
+    }
+
+    #[test]
+    fn transitions_are_one_line_each() {
+        use teleop::machine::TransitionReason as R;
+        let mut text = String::new();
+        let t = Transition {
+            t_s: 1.5,
+            from: TeleopState::Disabled,
+            to: TeleopState::Aligning,
+            reason: R::OperatorEngage,
+        };
+        write_transitions(&mut text, TeleopState::Aligning, &[t]);
+        assert_eq!(
+            text,
+            "states    final aligning; transitions:\n     1.500 s  disabled -> aligning (operator_engage)\n"
+        );
+    }
 
     #[derive(Debug, Default, PartialEq, Deserialize)]
     #[serde(deny_unknown_fields, default)]

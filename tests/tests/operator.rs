@@ -231,7 +231,7 @@ fn clutch_holds_the_slave_while_the_master_moves_and_release_does_not_jump() -> 
             .filter(|(_, s)| s.state != TeleopState::Enabled)
             .count();
         // The master kept moving: its end-effector path while the clutch was pressed.
-        let recording = station_runtime::read_recording(&rec)?;
+        let recording = station_runtime::recorder::read_recording(&rec)?;
         // The simulated operator walks on only while the master is ENABLED; a loaded machine can
         // put it in HOLD (link_stale) for part of the window, so the motion is measured over the
         // clutched ENABLED samples and compared with what the operator covers in that time.
@@ -421,7 +421,7 @@ fn mode_changes_apply_without_a_jump_then_disengage_and_engage() -> Result<()> {
         println!("{}", station_line(dir));
 
         // The master's recording shows the law in use, tick by tick.
-        let recording = station_runtime::read_recording(&rec)?;
+        let recording = station_runtime::recorder::read_recording(&rec)?;
         let internal: Vec<serde_json::Value> = recording
             .on_topic("/master/internal")
             .filter_map(|msg| msg.json().ok())

@@ -182,7 +182,7 @@ fn slave_tracks_master_along_w_path_and_recordings_read_back() -> Result<()> {
                 ][..],
             ),
         ] {
-            let rec = station_runtime::read_recording(path)?;
+            let rec = station_runtime::recorder::read_recording(path)?;
             assert!(rec.summary.finished, "{path:?} not finished\n{diag}");
             assert!(
                 rec.summary.read_error.is_none(),

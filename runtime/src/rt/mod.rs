@@ -33,10 +33,8 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 pub use phase::{PhaseLock, PhaseLockError};
-pub use settings::{
-    RtSetting, RtSettings, RtWarning, apply_rt_settings, current_cpus, lock_memory, pin_to_cpus,
-    set_fifo_priority,
-};
+pub(crate) use settings::pin_to_cpus;
+pub use settings::{RtSetting, RtSettings, RtWarning, apply_rt_settings, current_cpus};
 
 use teleop::stats::{LatencyHistogram, Percentiles};
 

@@ -98,7 +98,7 @@ fn os_error(op: &'static str, hint: &'static str, source: io::Error) -> RtError 
 ///
 /// Fails with [`RtError::InvalidPriority`] outside the OS range (1..=99 on Linux) and with
 /// [`RtError::PermissionDenied`] without root, CAP_SYS_NICE or a sufficient RLIMIT_RTPRIO.
-pub fn set_fifo_priority(priority: u8) -> Result<(), RtError> {
+pub(crate) fn set_fifo_priority(priority: u8) -> Result<(), RtError> {
     let (min, max) = rt_sys::fifo_priority_range();
     let p = i32::from(priority);
     if p < min || p > max {
@@ -114,7 +114,7 @@ pub fn set_fifo_priority(priority: u8) -> Result<(), RtError> {
 }
 
 /// Locks all current and future pages of the process in RAM (process-wide).
-pub fn lock_memory() -> Result<(), RtError> {
+pub(crate) fn lock_memory() -> Result<(), RtError> {
     rt_sys::lock_all_memory().map_err(|e| {
         os_error(
             "mlockall(MCL_CURRENT|MCL_FUTURE)",
@@ -129,7 +129,7 @@ pub fn lock_memory() -> Result<(), RtError> {
 /// Fails with [`RtError::EmptyCpuSet`] for an empty list and [`RtError::InvalidCpu`] for an
 /// index the OS cannot represent; the OS rejects CPUs that are offline or outside the container's
 /// cpuset with [`RtError::Os`] (EINVAL).
-pub fn pin_to_cpus(cpus: &[usize]) -> Result<(), RtError> {
+pub(crate) fn pin_to_cpus(cpus: &[usize]) -> Result<(), RtError> {
     if cpus.is_empty() {
         return Err(RtError::EmptyCpuSet);
     }
