@@ -107,7 +107,7 @@ pub struct MasterConfig {
     pub watchdog_budget_ms: f64,
     /// How far the HOLD budget may follow the host's measured stalls (`adaptive`, at most
     /// `budget_max_ms`); gaps shorter than the budget are coasted. See
-    /// `station_runtime::link`.
+    /// `teleop::link`.
     pub link_rule: LinkRuleSettings,
     /// Master model and null-space law.
     pub mode: Mode,

@@ -4,10 +4,14 @@
 //!
 //! ```text
 //! zenoh rx thread --(slave state: decode, handover::latest)--> control thread (RtLoop)
-//!                                                               | operator, controller, plant
-//!        publisher thread <--(outbox ring: setpoints, torques)--+
-//!        recorder feeder  <--(ring: Copy events)----------------+
+//!                                                   | teleop::master::MasterCore on its device
+//!        publisher thread <--(outbox ring: setpoints)-------+
+//!        device publisher <--(outbox ring: torques; external device only)
+//!        recorder feeder  <--(ring: Copy events)------------+
 //! ```
+//!
+//! This file is the configuration; `station_runtime::skeleton` runs the station around the
+//! control step of `step.rs`, and `summary.rs` adds the master's summary lines.
 //!
 //! `master-station --connect tcp/127.0.0.1:7447` runs the paper's redundant master in `tmi`
 //! mode along the W path, with no config file.
@@ -19,7 +23,7 @@
 //!
 //! Operator commands (`teleop/<rig>/operator/command`) come from the `teleop-ctl` console
 //! (`tools/teleop-ctl`) or any other publisher; a slave reporting FAULT latches this
-//! station in FAULT (`peer_fault`, see `core.rs`).
+//! station in FAULT (`peer_fault`, see `teleop::master`).
 
 mod config;
 mod step;

@@ -55,7 +55,7 @@ pub struct SlaveConfig {
     /// shorter than this are coasted: the last valid setpoint is held, without a HOLD.
     pub watchdog_budget_ms: f64,
     /// How far the HOLD budget may follow the host's measured stalls (`adaptive`, at most
-    /// `budget_max_ms`); see `station_runtime::link`.
+    /// `budget_max_ms`); see `teleop::link`.
     pub link_rule: LinkRuleSettings,
     /// Top speed of the commanded pose while ALIGNING, m/s.
     pub align_speed_mps: f64,

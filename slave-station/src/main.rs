@@ -1,14 +1,19 @@
-//! Slave station: receives setpoints over Zenoh, runs the slave's position control (IK + joint
-//! PD on a simulated slave plant) in a dedicated real-time thread and publishes its state.
+//! Slave station: receives setpoints over Zenoh, runs the slave's position control (IK, then a
+//! joint target for its robot: the simulated slave's joint PD and plant, or an external robot
+//! driver over Zenoh) in a dedicated real-time thread and publishes its state.
 //!
 //! ```text
 //! zenoh rx thread --(decode, check, handover::latest)--> control thread (RtLoop)
-//!                                                          | watchdog, state machine, IK, PD, plant
+//!                                        | link rule, teleop::slave::SlaveCore on its robot
 //!     publisher thread <--(outbox ring: encoded frames)-----+
+//!     robot publisher  <--(outbox ring: joint commands; external robot only)
 //!     recorder feeder  <--(ring: Copy events)---------------+
 //! ```
 //!
-//! `slave-station --listen tcp/127.0.0.1:7447` runs the paper's slave with no config file.
+//! `slave-station --listen tcp/127.0.0.1:7447` runs the paper's slave with no config file;
+//! `--robot external` drives a robot driver on `teleop/<rig>/slave/robot/{joint_state,command}`.
+//! This file is the configuration; `station_runtime::skeleton` runs the station around the
+//! control step of `step.rs`, and `summary.rs` adds the slave's summary lines.
 
 mod config;
 mod step;
