@@ -25,7 +25,8 @@ fn station_names(dir: &Path) -> Vec<String> {
     names
 }
 
-fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+/// The number at `path` in a summary, NaN when absent.
+pub fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
     let mut x = v;
     for p in path {
         x = &x[*p];

@@ -22,8 +22,8 @@ mod diagnose;
 mod monitor;
 
 pub use analysis::{Delivery, HoldRun, Step, Timeline, hold_runs, slave_speed, ticks_at_least};
-pub use diagnose::{diagnose, diagnosed, station_line};
-pub use monitor::{Monitor, Motion, Seen};
+pub use diagnose::{diagnose, diagnosed, num, station_line};
+pub use monitor::{Monitor, Motion, Seen, lock, zerr};
 
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};

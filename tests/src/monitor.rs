@@ -14,11 +14,13 @@ use protocol::{
 use station_runtime::net::{NetArgs, Transport};
 use zenoh::qos::CongestionControl;
 
-fn zerr(e: zenoh::Error) -> anyhow::Error {
+/// A zenoh error as an `anyhow` one (zenoh's error type is a boxed trait object).
+pub fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+/// Locks `m`, taking over a lock that a panicking test thread poisoned.
+pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 

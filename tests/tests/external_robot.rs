@@ -19,15 +19,15 @@
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use control::nalgebra::{SVector, Vector2};
 use integration_tests::{
-    Delivery, Monitor, Ports, Station, Timeline, WAIT, diagnose, diagnosed, read_json, serial,
-    start_pair, station_line, stop_all, transitions,
+    Delivery, Monitor, Ports, Station, Timeline, WAIT, diagnose, diagnosed, lock, num, read_json,
+    serial, start_pair, station_line, stop_all, transitions, zerr,
 };
 use protocol::keys::{self, Rig};
 use protocol::{
@@ -35,6 +35,7 @@ use protocol::{
     encode_to_vec,
 };
 use station_runtime::net::{NetArgs, Transport, declare_rt_publisher};
+use station_runtime::recorder::unix_time_ns;
 use zenoh::Wait;
 
 /// Timeout of the wait for both stations to reach ENABLED: the slave aligns from the paper's
@@ -46,20 +47,6 @@ const ALIGN_WAIT: Duration = Duration::from_secs(50);
 
 /// How many ENABLED slave states (ticks) the following window must hold: 3 s at 1 kHz.
 const FOLLOW_TICKS: usize = 3000;
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-fn unix_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
-
-fn zerr(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
-}
 
 /// The slave's default start pose (`initial_ee_m` = the paper's start point), as the station
 /// computes it.
@@ -83,18 +70,6 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// Joint positions as bits, for exact comparisons (the wire carries `f64` unchanged).
 fn bits(q: &[f64]) -> Vec<u64> {
     q.iter().map(|v| v.to_bits()).collect()
-}
-
-fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
-    let mut x = v;
-    for p in path {
-        x = &x[*p];
-    }
-    x.as_f64().unwrap_or(f64::NAN)
-}
-
-fn moving(s: TeleopState) -> bool {
-    matches!(s, TeleopState::Aligning | TeleopState::Enabled)
 }
 
 /// What the fake driver publishes on each of its ticks.
@@ -186,7 +161,7 @@ impl Driver {
                 .declare_subscriber(keys::robot_command(&rig))
                 .callback(move |s| {
                     if let Ok(c) = decode_as::<JointCommand>(&s.payload().to_bytes()) {
-                        let now = unix_ns();
+                        let now = unix_time_ns();
                         *lock(&sh.last) = Some(c);
                         lock(&sh.commands).push((now, c));
                     }
@@ -245,7 +220,7 @@ impl Driver {
                             (JointVec::from_slice(&jq), JointVec::from_slice(&jqd))
                         {
                             seq += 1;
-                            let sent_ns = unix_ns();
+                            let sent_ns = unix_time_ns();
                             let msg = Message::DeviceJointState(DeviceJointState {
                                 seq,
                                 sent_ns,
@@ -255,7 +230,7 @@ impl Driver {
                             if let Ok(bytes) = encode_to_vec(&msg) {
                                 let _ = publisher.put(bytes).wait();
                             }
-                            let done_ns = unix_ns();
+                            let done_ns = unix_time_ns();
                             if jq.len() == 2 {
                                 lock(&sh.published).push(Published {
                                     sent_ns,
@@ -359,7 +334,7 @@ fn pair_commands(
     for (_, c) in commands {
         if let Some(st) = by_seq.get(&c.seq) {
             paired += 1;
-            if c.enabled != moving(*st) {
+            if c.enabled != st.is_moving() {
                 wrong.push((c.seq, c.enabled, *st));
             }
         }

@@ -16,8 +16,8 @@ use anyhow::{Context, Result, bail};
 use control::nalgebra::{SVector, Vector2};
 use integration_tests::{
     Delivery, Monitor, Motion, Ports, SLAVE_NEAR_START_TOML, Station, Timeline, WAIT, bin,
-    diagnose, diagnosed, read_json, serial, start_pair, station_line, stop_all, ticks_at_least,
-    transitions,
+    diagnose, diagnosed, num, read_json, serial, start_pair, station_line, stop_all,
+    ticks_at_least, transitions,
 };
 use protocol::{Setpoint, SlaveState, StationRole, TeleopState};
 
@@ -78,14 +78,6 @@ fn timelines(
         Timeline::fit("slave", ss, &slave)?,
         Timeline::fit("master", ms, &master)?,
     ))
-}
-
-fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
-    let mut x = v;
-    for p in path {
-        x = &x[*p];
-    }
-    x.as_f64().unwrap_or(f64::NAN)
 }
 
 fn v2(a: [f64; 2]) -> Vector2<f64> {
