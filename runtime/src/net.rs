@@ -229,33 +229,39 @@ impl NetArgs {
     }
 }
 
-/// A publisher for the control loop's data (setpoints, states, device commands): never
-/// blocks (`CongestionControl::Drop`), highest priority, sent at once (`express`: no batching).
-pub async fn declare_rt_publisher(
+/// A publisher that never blocks (`CongestionControl::Drop`), at `priority`, sent at once
+/// (no batching) when `express`.
+async fn declare_publisher(
     session: &zenoh::Session,
     key: &str,
+    priority: zenoh::qos::Priority,
+    express: bool,
 ) -> Result<zenoh::pubsub::Publisher<'static>, String> {
     session
         .declare_publisher(key.to_owned())
         .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .priority(zenoh::qos::Priority::RealTime)
-        .express(true)
+        .priority(priority)
+        .express(express)
         .await
         .map_err(|e| format!("declaring publisher {key}: {e}"))
 }
 
+/// A publisher for the control loop's data (setpoints, states, device commands): never
+/// blocks, highest priority, sent at once (`express`: no batching).
+pub async fn declare_rt_publisher(
+    session: &zenoh::Session,
+    key: &str,
+) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+    declare_publisher(session, key, zenoh::qos::Priority::RealTime, true).await
+}
+
 /// A publisher for the station's heartbeat and link health: never blocks, below the control
-/// data's priority.
+/// data's priority, batched as zenoh sees fit.
 pub(crate) async fn declare_status_publisher(
     session: &zenoh::Session,
     key: &str,
 ) -> Result<zenoh::pubsub::Publisher<'static>, String> {
-    session
-        .declare_publisher(key.to_owned())
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .priority(zenoh::qos::Priority::InteractiveHigh)
-        .await
-        .map_err(|e| format!("declaring publisher {key}: {e}"))
+    declare_publisher(session, key, zenoh::qos::Priority::InteractiveHigh, false).await
 }
 
 #[cfg(test)]

@@ -81,15 +81,11 @@ pub struct SlaveControl {
 impl ControlStep for SlaveControl {
     fn step(&mut self, tick: &Tick, shift: &mut PhaseShift) -> TeleopState {
         let mut input = SlaveInput {
-            setpoint: None,
-            setpoint_is_new: false,
-            arrival_s: 0.0,
             now_s: tick.wake_ns as f64 * 1e-9,
             master_gone: self.io.peer.is_gone(),
-            fault_reset: false,
-            disengage: false,
             delivery_excess_s: self.io.take_delivery_excess_s(),
             now_unix_ns: unix_time_ns(),
+            ..SlaveInput::default()
         };
         while let Some(cmd) = self.io.commands.pop() {
             match cmd {
