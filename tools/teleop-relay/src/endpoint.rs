@@ -1,0 +1,132 @@
+//! Endpoints as zenoh writes them: `tcp/HOST:PORT`, `udp/HOST:PORT`, `tls/HOST:PORT`.
+
+use std::net::{SocketAddr, ToSocketAddrs};
+
+/// The relay's protocol of an endpoint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Protocol {
+    /// zenoh over TCP.
+    Tcp,
+    /// zenoh over TLS (relayed as TCP, cut into TLS records).
+    Tls,
+    /// zenoh over UDP.
+    Udp,
+}
+
+/// A parsed endpoint.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Endpoint {
+    /// Its protocol.
+    pub protocol: Protocol,
+    /// `HOST:PORT` as given.
+    pub address: String,
+}
+
+/// An endpoint that cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("{endpoint:?}: {reason}")]
+pub struct EndpointError {
+    /// The text given.
+    pub endpoint: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl Endpoint {
+    /// Parses `PROTO/HOST:PORT` (zenoh's `#...` options after the address are ignored).
+    pub fn parse(text: &str) -> Result<Self, EndpointError> {
+        let err = |reason: &str| EndpointError {
+            endpoint: text.to_owned(),
+            reason: reason.to_owned(),
+        };
+        let (proto, rest) = text
+            .split_once('/')
+            .ok_or_else(|| err("expected PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447"))?;
+        let protocol = match proto {
+            "tcp" => Protocol::Tcp,
+            "tls" => Protocol::Tls,
+            "udp" => Protocol::Udp,
+            _ => return Err(err("the relay forwards tcp, tls and udp endpoints")),
+        };
+        let address = rest.split('#').next().unwrap_or(rest).to_owned();
+        let (host, port) = address
+            .rsplit_once(':')
+            .ok_or_else(|| err("no port: expected HOST:PORT"))?;
+        if host.is_empty() {
+            return Err(err("no host"));
+        }
+        port.parse::<u16>()
+            .map_err(|_| err("the port is not a number in 0..65535"))?;
+        Ok(Self { protocol, address })
+    }
+
+    /// Resolves the address (the first result).
+    pub fn resolve(&self) -> Result<SocketAddr, EndpointError> {
+        let err = |reason: String| EndpointError {
+            endpoint: self.address.clone(),
+            reason,
+        };
+        self.address
+            .to_socket_addrs()
+            .map_err(|e| err(format!("cannot resolve: {e}")))?
+            .next()
+            .ok_or_else(|| err("resolves to no address".into()))
+    }
+
+    /// `tcp`, `tls` or `udp`.
+    pub fn protocol_name(&self) -> &'static str {
+        match self.protocol {
+            Protocol::Tcp => "tcp",
+            Protocol::Tls => "tls",
+            Protocol::Udp => "udp",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_zenoh_endpoints() {
+        let e = Endpoint::parse("tcp/127.0.0.1:7447").unwrap();
+        assert_eq!(
+            (e.protocol, e.address.as_str()),
+            (Protocol::Tcp, "127.0.0.1:7447")
+        );
+        assert_eq!(
+            Endpoint::parse("udp/[::1]:7447#iface=lo").unwrap().address,
+            "[::1]:7447"
+        );
+        assert!(
+            Endpoint::parse("127.0.0.1:7447")
+                .unwrap_err()
+                .reason
+                .contains("PROTOCOL/")
+        );
+        assert!(
+            Endpoint::parse("quic/h:1")
+                .unwrap_err()
+                .reason
+                .contains("tcp, tls and udp")
+        );
+        assert!(
+            Endpoint::parse("tcp/h:99999")
+                .unwrap_err()
+                .reason
+                .contains("port")
+        );
+        assert!(
+            Endpoint::parse("tcp/:7")
+                .unwrap_err()
+                .reason
+                .contains("host")
+        );
+        assert!(
+            Endpoint::parse("tcp/no.such.host.invalid:7")
+                .unwrap()
+                .resolve()
+                .is_err()
+        );
+    }
+}
