@@ -86,9 +86,20 @@ impl RejectReason {
 ///
 /// The apparent delay `receive wall time - sender's sent_ns` is the true delay plus the (unknown)
 /// offset between the two clocks. Its minimum over the last one to two windows estimates the
-/// offset plus the fastest delivery; a message whose apparent delay exceeds that minimum by more
-/// than `max_extra_ns` was queued (e.g. a TCP backlog flushed after a cut) and is stale: it must
-/// not move a robot. Slow clock drift is tracked because the minimum is re-learnt every window.
+/// offset plus the fastest delivery (the *floor*); a message whose apparent delay exceeds the
+/// floor by more than `max_extra_ns` was queued (e.g. a TCP backlog flushed after a cut) and is
+/// stale: it must not move a robot. Slow clock drift, and a delay that grows slowly, are
+/// tracked because the minimum is re-learnt every window; the floor rises by at most half of
+/// `max_extra` per window (25 ms/s for the slave's 50 ms and 1 s), so that a backlog flushed
+/// over several windows does not drag it up.
+///
+/// **A step up of the delay** (a route change, a link that becomes slower) makes every message
+/// stale until the windows have rolled over. With [`Self::rebaselining_after`] the filter
+/// accepts the new delay once stale messages have kept coming for the settle time *at the
+/// sender's pace* (their sender-stamp span within 0.8..1.25 of their arrival span): a steady
+/// stream at a higher delay, which is what a constant delay is. A backlog flushed after an
+/// outage never passes: it arrives far faster than it was sent. Each acceptance is counted
+/// ([`Self::rebaselines`]); one step may raise the floor by at most [`MAX_REBASELINE`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StalenessFilter {
     max_extra_ns: i128,
@@ -96,6 +107,20 @@ pub struct StalenessFilter {
     window_start: Option<i128>,
     current_min: i128,
     previous_min: i128,
+    settle_ns: Option<i128>,
+    run: Option<ElevatedRun>,
+    rebaselines: u64,
+}
+
+/// The most one re-baseline may raise the floor.
+pub const MAX_REBASELINE: Duration = Duration::from_secs(1);
+
+/// Consecutive stale messages, candidates for a new floor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct ElevatedRun {
+    first_received: i128,
+    first_sent: i128,
+    min_apparent: i128,
 }
 
 impl StalenessFilter {
@@ -108,7 +133,23 @@ impl StalenessFilter {
             window_start: None,
             current_min: i128::MAX,
             previous_min: i128::MAX,
+            settle_ns: None,
+            run: None,
+            rebaselines: 0,
         }
+    }
+
+    /// The same filter, accepting a steady higher delay after `settle` (see the type's doc).
+    #[must_use]
+    pub fn rebaselining_after(mut self, settle: Duration) -> Self {
+        self.settle_ns = Some(settle.as_nanos().max(1) as i128);
+        self
+    }
+
+    /// How many times a steady higher delay was accepted.
+    #[must_use]
+    pub fn rebaselines(&self) -> u64 {
+        self.rebaselines
     }
 
     /// Whether a message sent at `sent_ns` (sender's clock) and received at `received_ns`
@@ -122,12 +163,18 @@ impl StalenessFilter {
     /// [`Self::is_fresh`]. The link rule counts it as a stall of the delivery path.
     pub fn excess_ns(&mut self, received_ns: u64, sent_ns: u64) -> i128 {
         let now = i128::from(received_ns);
-        let apparent = now - i128::from(sent_ns);
+        let sent = i128::from(sent_ns);
+        let apparent = now - sent;
         match self.window_start {
             Some(start) if now - start < self.window_ns => {}
             _ => {
+                // The floor rises with a new window by at most half the bound: a delay that
+                // grows faster than that, or a backlog that takes longer than a window to
+                // flush, does not raise it (only a re-baseline may).
+                let floor = self.current_min.min(self.previous_min);
+                let cap = floor.saturating_add(self.max_extra_ns / 2);
                 self.previous_min = if self.window_start.is_some() {
-                    self.current_min
+                    self.current_min.min(cap)
                 } else {
                     i128::MAX
                 };
@@ -137,7 +184,44 @@ impl StalenessFilter {
         }
         self.current_min = self.current_min.min(apparent);
         let floor = self.current_min.min(self.previous_min);
-        apparent - floor
+        let excess = apparent - floor;
+        let Some(settle) = self.settle_ns else {
+            return excess;
+        };
+        if excess <= self.max_extra_ns {
+            self.run = None;
+            return excess;
+        }
+        let run = self.run.get_or_insert(ElevatedRun {
+            first_received: now,
+            first_sent: sent,
+            min_apparent: apparent,
+        });
+        run.min_apparent = run.min_apparent.min(apparent);
+        let received_span = now - run.first_received;
+        if received_span < settle {
+            return excess;
+        }
+        let sent_span = sent - run.first_sent;
+        let steady = sent_span * 5 >= received_span * 4 && sent_span * 4 <= received_span * 5;
+        let rise = run.min_apparent - floor;
+        if steady && rise <= MAX_REBASELINE.as_nanos() as i128 {
+            let new_floor = run.min_apparent;
+            self.current_min = new_floor;
+            self.previous_min = new_floor;
+            self.window_start = Some(now);
+            self.run = None;
+            self.rebaselines += 1;
+            apparent - new_floor
+        } else {
+            // Not (yet) a steady stream, e.g. a backlog still flushing: look again from here.
+            self.run = Some(ElevatedRun {
+                first_received: now,
+                first_sent: sent,
+                min_apparent: apparent,
+            });
+            excess
+        }
     }
 }
 
@@ -160,6 +244,90 @@ mod tests {
             let recv = 1_000_000_000_000u64 + 2_300 * 1_000_000;
             assert!(!f.is_fresh(recv, sent(2_100)));
             assert!(f.is_fresh(recv + 1_000_000, sent(2_300)));
+        }
+    }
+
+    const T0: u64 = 1_000_000_000_000;
+
+    /// Feeds messages sent every 1 ms from `from_ms` to `to_ms` (sender clock = ours + 3 s),
+    /// each delivered after `delay_ms(t)`; returns how many were stale.
+    fn feed(
+        f: &mut StalenessFilter,
+        from_ms: u64,
+        to_ms: u64,
+        delay_ms: impl Fn(u64) -> f64,
+    ) -> usize {
+        (from_ms..to_ms)
+            .filter(|&t| {
+                let sent = T0 + 3_000_000_000 + t * 1_000_000;
+                let recv = T0 + t * 1_000_000 + (delay_ms(t) * 1e6) as u64;
+                !f.is_fresh(recv, sent)
+            })
+            .count()
+    }
+
+    fn slave_filter() -> StalenessFilter {
+        StalenessFilter::new(Duration::from_millis(50), Duration::from_secs(1))
+            .rebaselining_after(Duration::from_millis(150))
+    }
+
+    #[test]
+    fn a_delay_step_is_accepted_after_the_settle_time() {
+        let mut f = slave_filter();
+        assert_eq!(feed(&mut f, 0, 5_000, |_| 1.0), 0);
+        // 0 -> 150 ms at t = 5 s: stale for about the settle time, then the new normal.
+        let stale = feed(&mut f, 5_000, 10_000, |_| 151.0);
+        assert!((140..=160).contains(&stale), "{stale} stale");
+        assert_eq!(f.rebaselines(), 1);
+        // Back down: faster is never stale.
+        assert_eq!(feed(&mut f, 10_000, 12_000, |_| 1.0), 0);
+        // Without re-baselining the step is stale until the windows roll over (1-2 s).
+        let mut plain = StalenessFilter::new(Duration::from_millis(50), Duration::from_secs(1));
+        feed(&mut plain, 0, 5_000, |_| 1.0);
+        assert!(feed(&mut plain, 5_000, 10_000, |_| 151.0) > 900);
+    }
+
+    #[test]
+    fn a_slow_ramp_is_never_stale() {
+        let mut f = slave_filter();
+        feed(&mut f, 0, 2_000, |_| 1.0);
+        // 0 -> 150 ms over 10 s and back down over 10 s.
+        let ramp = |t: u64| {
+            let s = (t as f64 - 2_000.0) / 1_000.0;
+            1.0 + 15.0 * if s < 10.0 { s } else { 20.0 - s }
+        };
+        assert_eq!(feed(&mut f, 2_000, 22_000, ramp), 0);
+        assert_eq!(f.rebaselines(), 0);
+    }
+
+    #[test]
+    fn a_backlog_flushed_after_a_cut_stays_stale() {
+        for flush_us_per_msg in [5u64, 200, 700] {
+            let mut f = slave_filter();
+            feed(&mut f, 0, 5_000, |_| 1.0);
+            // Cut from 5 s to 7 s: the 2000 messages sent meanwhile arrive after the cut, one
+            // every `flush_us_per_msg` (a fast flush, or one through a slow link), then the
+            // link carries on at its old delay.
+            let mut stale = 0;
+            let mut recv = T0 + 7_000 * 1_000_000;
+            for t in 5_000..7_000u64 {
+                recv += flush_us_per_msg * 1_000;
+                let sent = T0 + 3_000_000_000 + t * 1_000_000;
+                if !f.is_fresh(recv, sent) {
+                    stale += 1;
+                } else {
+                    // Only the last ~50 ms of the backlog may pass.
+                    assert!(
+                        recv - (sent - 3_000_000_000) <= 50_000_000 + 1_000_000,
+                        "t {t}: a queued setpoint passed"
+                    );
+                }
+            }
+            assert!(
+                stale >= 1_900,
+                "flush {flush_us_per_msg} us/msg: {stale} stale"
+            );
+            assert_eq!(f.rebaselines(), 0, "flush {flush_us_per_msg} us/msg");
         }
     }
 }

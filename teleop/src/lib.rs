@@ -5,6 +5,7 @@
 //! - [`link`]: the link rule that tells a brief gap (coast) from a lost link (HOLD), with a
 //!   budget that follows the hosts' measured stalls;
 //! - [`gate`]: what a received message must pass before the control thread may use it;
+//! - [`playout`]: the slave's jitter buffer, applying setpoints at the pace they were sent;
 //! - [`stats`]: latency histograms, running means and the `{p50, p99, max}` summaries;
 //! - [`device`]: the device seams, what the cores need of the hardware ([`device::MasterDevice`],
 //!   [`device::SlaveRobot`]), with the simulated master (robot under the simulated operator's
@@ -25,5 +26,6 @@ pub mod link;
 pub mod machine;
 pub mod master;
 pub mod pair;
+pub mod playout;
 pub mod slave;
 pub mod stats;
