@@ -245,6 +245,7 @@ pub async fn slave_states(
         record: channels.map(|c| c.slave_state_rx),
         record_as: |s: &SlaveState, _| *s,
         log_decode_error: true,
+        arrivals: 0,
     };
     let input = st
         .input(spec, move |s, at, counters| {

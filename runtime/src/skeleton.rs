@@ -123,12 +123,26 @@ pub struct InputSpec<T, R: 'static> {
     /// The burst line's `latest:` names the decode error itself (`true`) or its rejection
     /// reason (`false`).
     pub log_decode_error: bool,
+    /// Also hand every accepted message, in arrival order, to the control thread through a
+    /// ring of this many slots (0: only the latest value), e.g. for a playout buffer.
+    pub arrivals: usize,
+}
+
+/// An accepted message and its arrival (`rt::monotonic_ns`), on an input's arrivals ring.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Arrived<T> {
+    /// The message.
+    pub value: T,
+    /// When it arrived, `rt::monotonic_ns`.
+    pub mono_ns: u64,
 }
 
 /// A station input: the control thread's end of its latest-value buffer and its counters.
 pub struct Input<T: Copy + Send> {
     /// Newest accepted message, stamped with its arrival (`rt::monotonic_ns`).
     pub reader: LatestReader<T>,
+    /// Every accepted message in arrival order, when the spec asked for a ring.
+    pub arrivals: Option<RingReceiver<Arrived<T>>>,
     /// Receive counters (lock-free; the control thread takes the delivery excess).
     pub counters: Arc<RxCounters>,
 }
@@ -237,6 +251,8 @@ impl<E> RecordTx<E> {
 pub struct StepIo<I: Copy + Send, O, E> {
     /// Newest accepted input message, stamped with its arrival (`rt::monotonic_ns`).
     pub input: LatestReader<I>,
+    /// Every accepted input message in arrival order (when its spec asked for a ring).
+    pub arrivals: Option<RingReceiver<Arrived<I>>>,
     /// The input's counters.
     pub counters: Arc<RxCounters>,
     /// Operator commands, oldest first.
@@ -261,6 +277,7 @@ impl<I: Copy + Send, O, E> StepIo<I, O, E> {
     ) -> Self {
         Self {
             input: input.reader,
+            arrivals: input.arrivals,
             counters: input.counters,
             commands,
             peer,
@@ -458,6 +475,14 @@ impl Station {
     {
         let (writer, reader) = handover::latest(T::default());
         let writer = Mutex::new(writer);
+        let (ring_tx, arrivals) = match spec.arrivals {
+            0 => (None, None),
+            n => {
+                let (tx, rx) = handover::ring::<Arrived<T>>(n)
+                    .map_err(StationError::with("allocating an input's arrivals ring"))?;
+                (Some(Mutex::new(tx)), Some(rx))
+            }
+        };
         let gate = Mutex::new(gate);
         let counters = Arc::new(RxCounters::default());
         let c = Arc::clone(&counters);
@@ -495,6 +520,12 @@ impl Station {
                         if let Ok(mut w) = writer.lock() {
                             w.publish_at(v, arrival.mono_ns);
                         }
+                        if let Some(Ok(mut tx)) = ring_tx.as_ref().map(Mutex::lock) {
+                            tx.push(Arrived {
+                                value: v,
+                                mono_ns: arrival.mono_ns,
+                            });
+                        }
                         if let Some((h, ch)) = &rec {
                             ch.submit(h, arrival.unix_ns, &record_as(&v, &arrival));
                         }
@@ -523,7 +554,11 @@ impl Station {
         if self.main_rx.is_none() {
             self.main_rx = Some(Arc::clone(&counters));
         }
-        Ok(Input { reader, counters })
+        Ok(Input {
+            reader,
+            arrivals,
+            counters,
+        })
     }
 
     /// Subscribes to the operator commands (`teleop/<rig>/operator/command`) into a ring for
@@ -858,6 +893,7 @@ impl<S> Finished<S> {
             rejected: self.rx.rejected(),
             rejected_by: self.rx.rejected_by(),
             seq_gaps: self.rx.seq_gaps.load(Ordering::Relaxed),
+            delay_rebaselines: self.rx.delay_rebaselines.load(Ordering::Relaxed),
             latency_us,
         }
     }

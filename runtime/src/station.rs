@@ -314,6 +314,8 @@ pub struct RxCounters {
     pub seq_gaps: AtomicU64,
     /// Last sequence number seen.
     pub last_seq: AtomicU64,
+    /// Times the staleness filter took a steadily longer delay as the new normal.
+    pub delay_rebaselines: AtomicU64,
     rejected: [AtomicU64; RejectReason::ALL.len()],
 }
 
@@ -328,6 +330,11 @@ impl RxCounters {
     /// the control thread, once per tick).
     pub fn take_delivery_excess_ns(&self) -> u64 {
         self.delivery_excess_ns.swap(0, Ordering::Relaxed)
+    }
+
+    /// Counts a re-baseline of the staleness filter (a steady step up of the delay).
+    pub fn note_delay_rebaseline(&self) {
+        self.delay_rebaselines.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Counts a rejected payload.
@@ -380,6 +387,8 @@ pub struct LinkSummary {
     pub rejected_by: BTreeMap<String, u64>,
     /// Sequence-number gaps.
     pub seq_gaps: u64,
+    /// Times the staleness filter took a steadily longer delay as the new normal.
+    pub delay_rebaselines: u64,
     /// Master: setpoint -> acknowledging slave-state round trip. Slave: age of each applied
     /// setpoint. Microseconds.
     pub latency_us: Percentiles,

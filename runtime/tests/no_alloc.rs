@@ -324,3 +324,40 @@ fn skeleton_step_io_steady_state_allocates_nothing() {
     assert_eq!((cycles, transitions, gone), (667, 20, 0));
     assert!(last_t_s > 0.19, "{last_t_s}");
 }
+
+#[test]
+fn playout_buffer_steady_state_allocates_nothing() {
+    use teleop::playout::{Playout, PlayoutSettings};
+    const MS: u64 = 1_000_000;
+    let mut p: Playout<[f64; 4]> = Playout::new(PlayoutSettings::default(), MS);
+    // Jittery arrivals (0..30 ms), a reordered pair and a duplicate now and then, a 300 ms
+    // burst (an outage's backlog) and the buffer's overflow: nothing may allocate.
+    let delay = |k: u64| 1 + (k.wrapping_mul(2_654_435_761) % 30);
+    let mut pending: Vec<(u64, u64)> = (0..20_000u64)
+        .map(|k| (k * MS + delay(k) * MS, k))
+        .collect();
+    pending.extend((20_000..20_700u64).map(|k| (20_900 * MS, k)));
+    pending.push((5_000 * MS, 4_000)); // reordered: older than what was applied
+    pending.push((6_000 * MS + 1, 6_000)); // a duplicate of an in-time one
+    pending.sort_unstable();
+    let (mut released, mut next) = (0u64, 0usize);
+    let n = allocations_during(|| {
+        for tick in 0..21_000u64 {
+            let now = tick * MS;
+            while next < pending.len() && pending[next].0 <= now {
+                let (at, k) = pending[next];
+                p.push([k as f64; 4], k, 10 * MS + k * MS, at);
+                next += 1;
+            }
+            if p.tick(now, 40 * MS).is_some() {
+                released += 1;
+            }
+        }
+    });
+    assert_eq!(n, 0, "the playout buffer allocated {n} times");
+    let s = p.stats();
+    assert!(released > 15_000, "{released}");
+    assert!(s.delay_ms_max > 20.0, "{s:?}");
+    assert!(s.dropped_reordered >= 2, "{s:?}");
+    assert!(s.overflowed > 0, "{s:?}");
+}

@@ -8,6 +8,7 @@ use station_runtime::outbox::PublisherSettings;
 use station_runtime::rt::{PhaseLock, PhaseLockError, RtSettings};
 use teleop::link::LinkRuleSettings;
 use teleop::machine::TeleopConfig;
+use teleop::playout::PlayoutSettings;
 
 /// Where the slave's joint state comes from and its joint commands go.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -73,6 +74,9 @@ pub struct SlaveConfig {
     pub pd_kd_nms_per_rad: [f64; 2],
     /// State-machine tolerances.
     pub teleop: TeleopConfig,
+    /// The setpoints' playout (jitter) buffer: `max_ms = 0` turns it off; see
+    /// `teleop::playout`.
+    pub playout: PlayoutSettings,
     /// Real-time settings of the control thread.
     pub rt: RtSettings,
     /// Publisher thread: `spin_us = 0` parks between frames (the default); `spin_us > 0`
@@ -103,6 +107,7 @@ impl Default for SlaveConfig {
             pd_kp_nm_per_rad: [pd.kp[0], pd.kp[1]],
             pd_kd_nms_per_rad: [pd.kd[0], pd.kd[1]],
             teleop: TeleopConfig::default(),
+            playout: PlayoutSettings::default(),
             rt: RtSettings::default(),
             publisher: PublisherSettings::default(),
         }
@@ -144,6 +149,12 @@ impl StationConfig for SlaveConfig {
             return Err(ConfigError {
                 field: "phase_lock_wait_us",
                 why: e.to_string(),
+            });
+        }
+        if let Err(why) = self.playout.validate() {
+            return Err(ConfigError {
+                field: "playout",
+                why,
             });
         }
         if !self.initial_ee_m.iter().all(|v| v.is_finite()) {

@@ -32,6 +32,7 @@ use station_runtime::records::ArrivedSetpoint;
 use station_runtime::skeleton::{ControlSpec, InputSpec, OutputSpec, Station, StepIo};
 use station_runtime::station::{StationArgs, configure, init_tracing, station_tokio_runtime};
 use teleop::gate::{RejectReason, StalenessFilter};
+use teleop::playout::Playout;
 use teleop::slave::SlaveCore;
 use teleop::stats::LatencyHistogram;
 
@@ -59,6 +60,10 @@ struct Cli {
 /// (rejected as `stale`, never applied): it was queued behind an outage.
 const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
 
+/// A setpoint stream steadily that much later than before for this long is a longer delay,
+/// not a backlog: the staleness filter takes it as the new normal (`teleop::gate`).
+const DELAY_STEP_SETTLE: Duration = Duration::from_millis(150);
+
 fn main() -> Result<()> {
     init_tracing();
     let cli = Cli::parse();
@@ -80,7 +85,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     // cut), never applied; a fresh one's delivery excess feeds the link rule's noise estimate.
     let robot = control::paper::slave();
     let max_extra_ns = SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128;
-    let mut staleness = StalenessFilter::new(SETPOINT_MAX_EXTRA_DELAY, Duration::from_secs(10));
+    let mut staleness = StalenessFilter::new(SETPOINT_MAX_EXTRA_DELAY, Duration::from_secs(1))
+        .rebaselining_after(DELAY_STEP_SETTLE);
     let spec = InputSpec {
         key: keys::setpoint(&rig),
         what: "setpoint",
@@ -90,13 +96,18 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
             arrival_mono_ns: at.mono_ns,
         },
         log_decode_error: false,
+        arrivals: teleop::playout::CAPACITY,
     };
     let setpoints = st
         .input(spec, move |sp, at, counters| {
             if !SlaveCore::reachable(&robot, sp.position_m) {
                 return Err(RejectReason::OutOfWorkspace);
             }
+            let before = staleness.rebaselines();
             let excess = staleness.excess_ns(at.unix_ns, sp.sent_ns);
+            if staleness.rebaselines() > before {
+                counters.note_delay_rebaseline();
+            }
             if excess > max_extra_ns {
                 return Err(RejectReason::Stale);
             }
@@ -136,6 +147,8 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         // Allocated here, not on the control thread.
         processing: LatencyHistogram::new(),
         samples: Vec::with_capacity(samples),
+        playout: Playout::new(config.playout, period_ns),
+        released: None,
     };
     let spec = ControlSpec {
         thread: "slave-rt",

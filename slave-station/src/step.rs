@@ -24,6 +24,7 @@ use station_runtime::skeleton::{CommonChannels, ControlStep, Station, StepIo};
 use teleop::device::{SimSlaveRobot, SlaveRobot};
 use teleop::link::{LinkHealthSnapshot, LinkRule};
 use teleop::machine::Transition;
+use teleop::playout::Playout;
 use teleop::slave::{SlaveCore, SlaveInput, SlaveOutput};
 use teleop::stats::LatencyHistogram;
 
@@ -76,6 +77,10 @@ pub struct SlaveControl {
     pub processing: LatencyHistogram,
     /// Per-setpoint samples for `--latency-samples` (room reserved; never grows).
     pub samples: Vec<SlaveSample>,
+    /// The setpoints' playout buffer (fed from the input's arrivals ring).
+    pub playout: Playout<Setpoint>,
+    /// The newest setpoint the playout released, and when it was due (monotonic ns).
+    pub released: Option<(Setpoint, u64)>,
 }
 
 impl ControlStep for SlaveControl {
@@ -95,25 +100,35 @@ impl ControlStep for SlaveControl {
             }
         }
         let core = &mut self.core;
-        let s = self.io.input.read();
-        // (setpoint seq, when it was read, how long it waited for this tick)
+        // Every setpoint that arrived goes into the playout buffer; the newest one due is
+        // the one to follow. The buffer's delay is bounded by what the HOLD budget leaves.
+        let playout = &mut self.playout;
+        if let Some(ring) = self.io.arrivals.as_mut() {
+            ring.drain(|a| playout.push(a.value, a.value.seq, a.value.sent_ns, a.mono_ns));
+        }
+        let period_s = core.period_s();
+        let cap_s = (core.link().budget_s() - 4.0 * period_s).max(0.0);
+        let released = playout.tick(tick.wake_ns, (cap_s * 1e9) as u64);
+        input.playout_s = playout.delay_s();
+        // (setpoint seq, when it was read, how long it waited for this tick since it was due)
         let mut applied: Option<(u64, u64, u64)> = None;
-        if s.is_published() {
-            input.setpoint = Some(s.value);
-            input.setpoint_is_new = s.is_new;
-            input.arrival_s = s.stamp_ns as f64 * 1e-9;
-            if s.is_new {
-                core.last_applied_seq = s.value.seq;
-                let now_unix = unix_time_ns();
-                core.age.record_ns(now_unix.saturating_sub(s.value.sent_ns));
-                let read_ns = monotonic_ns();
-                let wait_ns = read_ns.saturating_sub(s.stamp_ns);
-                core.tick_wait.record_ns(wait_ns);
-                if let Some(lock) = &self.phase_lock {
-                    shift.request(lock.update(wait_ns));
-                }
-                applied = Some((s.value.seq, read_ns, wait_ns));
+        if let Some(r) = released {
+            self.released = Some((r.value, r.due_ns));
+            core.last_applied_seq = r.seq;
+            core.age
+                .record_ns(unix_time_ns().saturating_sub(r.value.sent_ns));
+            let read_ns = monotonic_ns();
+            let wait_ns = read_ns.saturating_sub(r.due_ns);
+            core.tick_wait.record_ns(wait_ns);
+            if let Some(lock) = &self.phase_lock {
+                shift.request(lock.update(wait_ns));
             }
+            applied = Some((r.seq, read_ns, wait_ns));
+        }
+        if let Some((sp, due_ns)) = self.released {
+            input.setpoint = Some(sp);
+            input.setpoint_is_new = released.is_some();
+            input.arrival_s = due_ns as f64 * 1e-9;
         }
         let out = core.step(tick.t_s, &input);
         if tick.cycle % self.decimation == 0 {

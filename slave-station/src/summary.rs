@@ -34,6 +34,11 @@ pub fn write(
             "shift_us": fin.loop_stats.phase_shift_ns as f64 * 1e-3,
         },
         "setpoint_processing_us": fin.step.processing.percentiles(),
+        "playout": {
+            "settings": config.playout,
+            "stats": fin.step.playout.stats(),
+            "held_us": fin.step.playout.held.percentiles(),
+        },
         "state_publish_handover_us": handover_us,
         "tracking_error_m": tracking,
         "ik_failures": core.ik_failures,
@@ -63,6 +68,19 @@ pub fn write(
         "tracking  mean {:.3} mm, max {:.3} mm (while enabled)",
         tracking.mean * 1e3,
         tracking.max * 1e3
+    );
+    let p = fin.step.playout.stats();
+    let _ = writeln!(
+        text,
+        "playout   delay {:.1} ms at the end (max {:.1} ms), held p50 {:.1} us p99 {:.1} us; \
+         {} late, {} superseded, {} reordered dropped",
+        p.delay_ms_final,
+        p.delay_ms_max,
+        fin.step.playout.held.percentiles().p50,
+        fin.step.playout.held.percentiles().p99,
+        p.late,
+        p.superseded,
+        p.dropped_reordered
     );
     let hold = &core.hold;
     let extra = format!(

@@ -344,6 +344,13 @@ pub struct LinkMonitor {
     coasting: bool,
     /// (seq delta, peer-stamped interval s, arrival interval s) of the newest message.
     newest: Option<(u64, f64, f64)>,
+    /// The playout buffer's share of the budget, s.
+    playout_s: f64,
+    /// The longest stall of any kind in the warm-up, which is not fed to the noise windows;
+    /// the budget covers it until the warm-up ends, s.
+    warmup_stall_s: f64,
+    /// Whether the link is still in its warm-up (as of the last check).
+    in_warmup: bool,
     stats: LinkRuleStats,
 }
 
@@ -367,6 +374,9 @@ impl LinkMonitor {
             stale_since_rx_s: None,
             coasting: false,
             newest: None,
+            playout_s: 0.0,
+            warmup_stall_s: 0.0,
+            in_warmup: true,
             stats: LinkRuleStats {
                 budget_ms: rule.budget_s * 1e3,
                 adaptive: rule.adaptive,
@@ -421,6 +431,8 @@ impl LinkMonitor {
                 .is_some_and(|first| now_s - first >= LinkRule::WARMUP_S)
             {
                 self.delivery.record(now_s, excess_s.min(60.0));
+            } else {
+                self.warmup_stall_s = self.warmup_stall_s.max(excess_s.min(60.0));
             }
             self.stats.delivery_excess_ms_max =
                 self.stats.delivery_excess_ms_max.max(excess_s * 1e3);
@@ -430,7 +442,18 @@ impl LinkMonitor {
     /// The budget in force now, s (rule 4).
     #[must_use]
     pub fn budget_s(&self) -> f64 {
-        self.clamp_budget_s(self.needed_budget_s())
+        self.clamp_budget_s(self.needed_with_warmup_s(self.needed_budget_s()))
+    }
+
+    /// In the warm-up the budget also covers the warm-up's own stalls (twice the longest, as
+    /// rule 4 does): a link that is jittery from its first message is not declared stale
+    /// while the noise windows have not yet seen it. Not part of `too_noisy`.
+    fn needed_with_warmup_s(&self, needed_s: f64) -> f64 {
+        if self.in_warmup && self.warmup_stall_s > 0.0 {
+            needed_s.max(self.rule.needed_budget_s(self.warmup_stall_s))
+        } else {
+            needed_s
+        }
     }
 
     fn clamp_budget_s(&self, needed_s: f64) -> f64 {
@@ -454,6 +477,17 @@ impl LinkMonitor {
     #[must_use]
     pub fn too_noisy(&self) -> bool {
         self.needed_budget_s() > self.rule.budget_s
+    }
+
+    /// The part of the budget a playout buffer holds messages back, s: the link is stale when
+    /// the newest *released* message is `budget - 2 periods - playout` old (see
+    /// [`crate::playout`]); 0 without one.
+    pub fn set_playout_s(&mut self, playout_s: f64) {
+        self.playout_s = if playout_s.is_finite() {
+            playout_s.max(0.0)
+        } else {
+            0.0
+        };
     }
 
     /// Forgets the link (status `Lost` until the next message); the noise window is kept.
@@ -486,6 +520,8 @@ impl LinkMonitor {
             // wall-clock step of the peer cannot claim more than a minute.
             if arrival_s - first_rx >= LinkRule::WARMUP_S {
                 self.peer.record(arrival_s, sent_gap_s.min(60.0));
+            } else {
+                self.warmup_stall_s = self.warmup_stall_s.max(sent_gap_s.min(60.0));
             }
             self.stats.peer_stall_ms_max = self.stats.peer_stall_ms_max.max(sent_gap_s * 1e3);
         }
@@ -513,6 +549,8 @@ impl LinkMonitor {
                     .is_some_and(|first| now_s - first >= LinkRule::WARMUP_S)
                 {
                     self.own.record(now_s, stall);
+                } else {
+                    self.warmup_stall_s = self.warmup_stall_s.max(stall);
                 }
                 self.stats.own_stall_ms_max = self.stats.own_stall_ms_max.max(stall * 1e3);
             } else {
@@ -524,7 +562,9 @@ impl LinkMonitor {
         // The noise windows are read once per check.
         let needed_s = self.needed_budget_s();
         let too_noisy = needed_s > self.rule.budget_s;
-        let budget_s = self.clamp_budget_s(needed_s);
+        let past = |t: Option<f64>| t.is_some_and(|first| now_s - first >= LinkRule::WARMUP_S);
+        self.in_warmup = !(past(self.first_rx_s) && past(self.first_check_s));
+        let budget_s = self.clamp_budget_s(self.needed_with_warmup_s(needed_s));
         if let Some(prev) = self.prev_check_s {
             if too_noisy && now_s > prev {
                 self.stats.too_noisy_s += now_s - prev;
@@ -547,7 +587,7 @@ impl LinkMonitor {
         };
         let age_s = (now_s - last).max(0.0);
         let effective_age_s = (age_s - self.blind_s).max(0.0);
-        let timeout_s = budget_s - 2.0 * self.rule.period_s;
+        let timeout_s = budget_s - 2.0 * self.rule.period_s - self.playout_s;
         let stale_now = effective_age_s >= timeout_s;
         let fresh = effective_age_s <= 2.0 * self.rule.period_s;
         let mut event = None;
@@ -575,7 +615,7 @@ impl LinkMonitor {
             self.stale_since_rx_s = Some(last);
             self.stats.stale_events += 1;
             event = Some(LinkEvent::WentStale {
-                detect_latency_s: age_s,
+                detect_latency_s: age_s + self.playout_s,
                 budget_s,
             });
         } else if !fresh {
@@ -1247,7 +1287,8 @@ mod tests {
     }
 
     /// Stalls of a station's first two seconds (its own loop starting, the peer starting) are
-    /// start-up transients: reported, but the budget stays the configured one.
+    /// start-up transients: reported and covered by the budget while the warm-up lasts, but
+    /// not fed to the noise windows, so the budget is the configured one after it.
     #[test]
     fn start_up_stalls_do_not_feed_the_budget() {
         let mut link = LinkMonitor::new(rule(true));
@@ -1260,10 +1301,24 @@ mod tests {
             (seq, t) = steady(&mut link, seq + 1, t + MS, 100);
         }
         assert!(t < LinkRule::WARMUP_S);
-        assert!((link.budget_s() - 0.020).abs() < 1e-12);
+        // In the warm-up: twice the longest (the peer's 41 ms gap) + 2 periods, and the host
+        // is not called noisy for it.
+        assert!(
+            (link.budget_s() - 0.084).abs() < 1e-6,
+            "{}",
+            link.budget_s()
+        );
         assert!(!link.too_noisy());
         assert!(link.stats().own_stall_ms_max > 38.0);
         assert!(link.stats().peer_stall_ms_max > 39.0);
         assert!(link.stats().delivery_excess_ms_max > 39.0);
+        // After it, the configured budget.
+        let (_, t) = steady(&mut link, seq, t, 2_000);
+        assert!(t > LinkRule::WARMUP_S);
+        assert!(
+            (link.budget_s() - 0.020).abs() < 1e-12,
+            "{}",
+            link.budget_s()
+        );
     }
 }

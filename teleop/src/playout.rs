@@ -10,7 +10,9 @@
 //!
 //! **The playout delay adapts, within bounds.** Its target is the `quantile` (0.99) of the
 //! delivery excess over the last two to four seconds plus `margin_ms`, at most `max_ms` and at
-//! most what the HOLD budget leaves (`cap`, see below). It rises at 10 % of real time (30 ms in
+//! most what the HOLD budget leaves (`cap`, see below). While that quantile is within two
+//! control periods the target is 0: such gaps are not even coasted (the link rule's rule 2),
+//! so a good link on a quiet host gets no added latency at all. It rises at 10 % of real time (30 ms in
 //! 0.3 s: the setpoints slow down by a tenth meanwhile) and falls at 1 % (30 ms in 3 s), so
 //! the command never jumps.
 //!
@@ -149,15 +151,17 @@ pub struct Playout<T: Copy> {
     delay_ns: f64,
     last_tick_ns: Option<u64>,
     last_released_seq: Option<u64>,
+    engage_ns: f64,
     stats: PlayoutStats,
     /// Arrival to release of each value released, ns: the latency the buffer adds.
     pub held: LatencyHistogram,
 }
 
 impl<T: Copy> Playout<T> {
-    /// An empty buffer (allocates its storage now, never later).
+    /// An empty buffer for a control loop of period `period_ns` (allocates its storage now,
+    /// never later).
     #[must_use]
-    pub fn new(settings: PlayoutSettings) -> Self {
+    pub fn new(settings: PlayoutSettings, period_ns: u64) -> Self {
         Self {
             settings,
             waiting: Vec::with_capacity(CAPACITY),
@@ -168,6 +172,7 @@ impl<T: Copy> Playout<T> {
             delay_ns: 0.0,
             last_tick_ns: None,
             last_released_seq: None,
+            engage_ns: 2.0 * period_ns as f64,
             stats: PlayoutStats::default(),
             held: LatencyHistogram::new(),
         }
@@ -311,9 +316,11 @@ impl<T: Copy> Playout<T> {
             .map_or(0.0, |last| now_ns.saturating_sub(last) as f64);
         self.last_tick_ns = Some(now_ns);
         let target = match self.excess_quantile_ns() {
-            Some(q) if self.settings.max_ms > 0.0 => (q + self.settings.margin_ms * 1e6)
-                .min(self.settings.max_ms * 1e6)
-                .min(cap_ns as f64),
+            Some(q) if self.settings.max_ms > 0.0 && q > self.engage_ns => {
+                (q + self.settings.margin_ms * 1e6)
+                    .min(self.settings.max_ms * 1e6)
+                    .min(cap_ns as f64)
+            }
             _ => 0.0,
         };
         if target > self.delay_ns {
@@ -347,7 +354,7 @@ mod tests {
         cap_ms: u64,
         delay_ms: impl Fn(u64) -> f64,
     ) -> (Vec<(u64, u64)>, Playout<u64>) {
-        let mut p = Playout::new(settings);
+        let mut p = Playout::new(settings, MS);
         let n = secs * 1000;
         let mut arrivals: Vec<(u64, u64)> = (0..n)
             .map(|k| (k * MS + (delay_ms(k) * 1e6) as u64, k))
@@ -378,8 +385,12 @@ mod tests {
     #[test]
     fn a_steady_link_gets_no_playout_delay() {
         let (out, p) = run(5, 40, |_| 2.0);
-        assert!(p.delay_s() < 1e-3, "delay {} s", p.delay_s());
+        assert_eq!(p.delay_s(), 0.0);
         assert_eq!(out.len(), 5000);
+        // Jitter within two periods is not worth any latency either.
+        let (_, p) = run(5, 40, |k| 2.0 + 1.5 * noise(k));
+        assert_eq!(p.delay_s(), 0.0);
+        assert_eq!(p.stats().delay_ms_max, 0.0);
     }
 
     #[test]
@@ -420,7 +431,7 @@ mod tests {
 
     #[test]
     fn reordered_and_duplicate_values_never_go_back() {
-        let mut p = Playout::new(PlayoutSettings::default());
+        let mut p = Playout::new(PlayoutSettings::default(), MS);
         p.push(1, 1, 0, 10 * MS);
         p.push(3, 3, 2 * MS, 12 * MS);
         assert_eq!(
@@ -437,7 +448,7 @@ mod tests {
 
     #[test]
     fn a_full_buffer_releases_its_oldest() {
-        let mut p = Playout::new(PlayoutSettings::default());
+        let mut p = Playout::new(PlayoutSettings::default(), MS);
         // Force a large delay by hand and fill the buffer.
         p.delay_ns = 400.0 * MS as f64;
         for k in 0..(CAPACITY as u64 + 5) {

@@ -52,6 +52,10 @@ pub struct SlaveInput {
     pub delivery_excess_s: f64,
     /// Now, ns since the UNIX epoch (the stamp of a command to an external robot).
     pub now_unix_ns: u64,
+    /// How long a playout buffer holds the setpoints back, s (0 without one): `arrival_s` is
+    /// then the time the buffer released `setpoint`, and the link rule counts this against
+    /// its budget ([`crate::playout`]).
+    pub playout_s: f64,
 }
 
 impl SlaveInput {
@@ -216,6 +220,12 @@ impl SlaveCore {
         &self.machine
     }
 
+    /// The control period, s.
+    #[must_use]
+    pub fn period_s(&self) -> f64 {
+        self.dt_s
+    }
+
     /// The setpoint link's monitor (budget, noise, statistics).
     #[must_use]
     pub fn link(&self) -> &LinkMonitor {
@@ -263,6 +273,7 @@ impl SlaveCore {
 
     /// One control cycle. Never allocates.
     pub fn step(&mut self, t_s: f64, input: &SlaveInput) -> SlaveOutput {
+        self.link.set_playout_s(input.playout_s);
         if input.setpoint_is_new {
             if let Some(sp) = &input.setpoint {
                 self.link.feed(input.arrival_s, sp.seq, sp.sent_ns);

@@ -121,9 +121,13 @@ fn slave_tracks_master_along_w_path_and_recordings_read_back() -> Result<()> {
         println!("{}", station_line(dir));
         let mean = f(&ss, &["tracking_error_m", "mean"]);
         let max = f(&ss, &["tracking_error_m", "max"]);
-        let rtt = f(&ms, &["link", "latency_us", "p50"]);
+        // The transport's round trip: the master's, less what the slave's playout buffer
+        // held the setpoints back on purpose (0 on a quiet host, see teleop::playout).
+        let held = f(&ss, &["playout", "held_us", "p50"]);
+        let rtt = f(&ms, &["link", "latency_us", "p50"]) - held;
         println!(
-            "tracking error mean {:.3} mm max {:.3} mm; round trip p50 {rtt:.0} us; operator \
+            "tracking error mean {:.3} mm max {:.3} mm; round trip p50 {rtt:.0} us (less the \
+             playout's {held:.0} us); operator \
              travelled {:.3} m",
             mean * 1e3,
             max * 1e3,
