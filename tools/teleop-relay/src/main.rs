@@ -1,5 +1,6 @@
 //! `teleop-relay`: puts a chosen impairment on the link between two zenoh peers.
 
+use std::io::Write;
 use std::net::{TcpListener, UdpSocket};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -10,8 +11,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use teleop_relay::endpoint::{Endpoint, Protocol};
 use teleop_relay::link::{Link, kind_name, which_name};
-use teleop_relay::model::{Carriage, Distribution};
-use teleop_relay::profile::{OutageKind, PRESETS, Profile, Settings, Which};
+use teleop_relay::model::{Carriage, Distribution, Impairment};
+use teleop_relay::profile::{OutageKind, PRESETS, Profile, Settings, Which, validate_impairment};
 use teleop_relay::tcp::Framing;
 use teleop_relay::{control, tcp, udp};
 
@@ -25,7 +26,7 @@ use teleop_relay::{control, tcp, udp};
 ///   teleop-relay --listen tcp/127.0.0.1:7448 --forward tcp/127.0.0.1:7447 --delay-ms 50
 ///   slave-station --listen tcp/127.0.0.1:7447;  master-station --connect tcp/127.0.0.1:7448
 #[derive(Debug, Parser)]
-#[command(version, verbatim_doc_comment)]
+#[command(version, verbatim_doc_comment, allow_negative_numbers = true)]
 struct Cli {
     /// Endpoint to accept clients on: tcp/HOST:PORT, tls/HOST:PORT or udp/HOST:PORT.
     #[arg(long, value_name = "ENDPOINT", required_unless_present_any = ["list_presets", "show_profile"])]
@@ -152,6 +153,44 @@ fn profile(cli: &Cli) -> Result<Profile> {
         ..Settings::default()
     };
     let mut flags = flags;
+    // Each flag on its own first, so that an error names the flag (not `up.delay_ms`).
+    for (flag, value, one) in [
+        (
+            "--delay-ms",
+            cli.delay_ms,
+            Settings {
+                delay_ms: cli.delay_ms,
+                ..Settings::default()
+            },
+        ),
+        (
+            "--jitter-ms",
+            cli.jitter_ms,
+            Settings {
+                jitter_ms: cli.jitter_ms,
+                ..Settings::default()
+            },
+        ),
+        (
+            "--loss",
+            cli.loss,
+            Settings {
+                loss: cli.loss,
+                ..Settings::default()
+            },
+        ),
+    ] {
+        if let Some(v) = value {
+            let mut probe = Impairment::default();
+            one.apply_to(&mut probe);
+            validate_impairment(&probe, "link").with_context(|| format!("{flag} {v}"))?;
+        }
+    }
+    if let Some(m) = cli.rate_mbit_s {
+        if !(m.is_finite() && (0.0..=100_000.0).contains(&m)) {
+            bail!("--rate-mbit-s {m}: Mbit/s in [0, 100000] (0: no limit)");
+        }
+    }
     if let Some(m) = cli.rate_mbit_s {
         let current = p.start[0].clone();
         flags
@@ -352,7 +391,9 @@ fn run(cli: Cli) -> Result<()> {
             r["delay_ms"]["p99"].as_f64().unwrap_or(0.0),
         )
     };
-    println!(
+    // (stdout may be gone by now, e.g. `| head -1`: the summary is written, exit cleanly)
+    let _ = writeln!(
+        std::io::stdout(),
         "teleop-relay: done after {:.1} s; {}; {}",
         t0.elapsed().as_secs_f64(),
         d("up"),

@@ -143,12 +143,13 @@ impl Settings {
             reorder,
             rto_ms
         );
-        // A model that can do nothing ("off" on the control channel) is no model.
+        // A model that can do nothing ("off" on the control channel) is no model. Anything
+        // else is kept, out-of-range values too, for the validation to name them.
         if let Some(ge) = self.gilbert_elliott {
-            imp.gilbert_elliott = (ge.p > 0.0 || ge.good_loss > 0.0).then_some(ge);
+            imp.gilbert_elliott = (ge.p != 0.0 || ge.good_loss != 0.0).then_some(ge);
         }
         if let Some(rate) = self.rate {
-            imp.rate = (rate.mbit_s > 0.0).then_some(rate);
+            imp.rate = (rate.mbit_s != 0.0).then_some(rate);
         }
     }
 
@@ -666,6 +667,12 @@ mod tests {
                 .starts_with("change[0].up.jitter_correlation = 1")
         );
         assert!(bad("[link]\njitter_distribution = \"cauchy\"\n").contains("jitter_distribution"));
+        // Negative rates and transition probabilities are errors, not "off".
+        assert!(bad("[link.rate]\nmbit_s = -5\n").starts_with("up.rate.mbit_s = -5"));
+        assert!(
+            bad("[link.gilbert_elliott]\np = -0.1\nr = 0.5\n")
+                .starts_with("up.gilbert_elliott.p = -0.1")
+        );
         assert!(
             Profile::preset("moon")
                 .unwrap_err()
