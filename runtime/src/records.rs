@@ -90,7 +90,30 @@ impl<T> RecordChannel<T> {
 
     /// Queues `v` at `log_time_ns` (a full queue drops it, counted by the recorder).
     pub fn submit(&self, h: &RecorderHandle, log_time_ns: u64, v: &T) {
-        let _ = h.submit_json(self.id, log_time_ns, &to_json(self.fields, v));
+        let record = Record {
+            fields: self.fields,
+            v,
+        };
+        let _ = h.submit_json(self.id, log_time_ns, &record);
+    }
+}
+
+/// One message of a channel, serialized straight from its field table (the fields in table
+/// order): the same object as [`to_json`], without building a `Value` map of it first (no
+/// key strings, no tree, no sort; this runs once per recorded message).
+struct Record<'a, T: 'static> {
+    fields: &'static Fields<T>,
+    v: &'a T,
+}
+
+impl<T> serde::Serialize for Record<'_, T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap as _;
+        let mut map = s.serialize_map(Some(self.fields.len()))?;
+        for f in self.fields {
+            map.serialize_entry(f.name, &(f.value)(self.v))?;
+        }
+        map.end()
     }
 }
 
@@ -239,6 +262,22 @@ mod tests {
         want.sort_unstable();
         assert_eq!(keys, want);
         assert_eq!(s["properties"]["q_rad"]["type"], "array");
+    }
+
+    #[test]
+    fn a_submitted_record_is_the_object_of_its_table() {
+        let s = SlaveState {
+            seq: 7,
+            q_rad: protocol::JointVec::from_slice(&[0.1, -0.2]).unwrap(),
+            ..SlaveState::default()
+        };
+        let record = Record {
+            fields: SLAVE_STATE,
+            v: &s,
+        };
+        let bytes = serde_json::to_vec(&record).unwrap();
+        let back: Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(back, to_json(SLAVE_STATE, &s));
     }
 
     #[test]
