@@ -111,6 +111,8 @@ impl LinkRule {
     /// are start-up transients (threads created, the session opening, first page faults),
     /// not the host's noise: they are reported but do not feed the budget.
     pub const WARMUP_S: f64 = 2.0;
+    /// How long after the warm-up its stalls are still covered by the budget, s.
+    pub const WARMUP_COVER_S: f64 = 5.0;
 
     /// The rule for a station at `rate_hz` with `budget_ms` and `settings`.
     pub fn new(
@@ -445,9 +447,10 @@ impl LinkMonitor {
         self.clamp_budget_s(self.needed_with_warmup_s(self.needed_budget_s()))
     }
 
-    /// In the warm-up the budget also covers the warm-up's own stalls (twice the longest, as
-    /// rule 4 does): a link that is jittery from its first message is not declared stale
-    /// while the noise windows have not yet seen it. Not part of `too_noisy`.
+    /// In the warm-up and [`LinkRule::WARMUP_COVER_S`] after it the budget also covers the
+    /// warm-up's own stalls (twice the longest, as rule 4 does): a link that is jittery from
+    /// its first message is not declared stale while the noise windows have not yet seen it.
+    /// Not part of `too_noisy`.
     fn needed_with_warmup_s(&self, needed_s: f64) -> f64 {
         if self.in_warmup && self.warmup_stall_s > 0.0 {
             needed_s.max(self.rule.needed_budget_s(self.warmup_stall_s))
@@ -562,7 +565,10 @@ impl LinkMonitor {
         // The noise windows are read once per check.
         let needed_s = self.needed_budget_s();
         let too_noisy = needed_s > self.rule.budget_s;
-        let past = |t: Option<f64>| t.is_some_and(|first| now_s - first >= LinkRule::WARMUP_S);
+        // The warm-up's stalls stay covered a while after it, until the noise windows have
+        // seen the link for long enough to cover it themselves.
+        let cover_s = LinkRule::WARMUP_S + LinkRule::WARMUP_COVER_S;
+        let past = |t: Option<f64>| t.is_some_and(|first| now_s - first >= cover_s);
         self.in_warmup = !(past(self.first_rx_s) && past(self.first_check_s));
         let budget_s = self.clamp_budget_s(self.needed_with_warmup_s(needed_s));
         if let Some(prev) = self.prev_check_s {
@@ -1312,9 +1318,9 @@ mod tests {
         assert!(link.stats().own_stall_ms_max > 38.0);
         assert!(link.stats().peer_stall_ms_max > 39.0);
         assert!(link.stats().delivery_excess_ms_max > 39.0);
-        // After it, the configured budget.
-        let (_, t) = steady(&mut link, seq, t, 2_000);
-        assert!(t > LinkRule::WARMUP_S);
+        // Some time after it, the configured budget.
+        let (_, t) = steady(&mut link, seq, t, 7_000);
+        assert!(t > LinkRule::WARMUP_S + LinkRule::WARMUP_COVER_S);
         assert!(
             (link.budget_s() - 0.020).abs() < 1e-12,
             "{}",

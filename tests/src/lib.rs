@@ -58,9 +58,14 @@ fn bin_dir() -> Result<PathBuf> {
 }
 
 fn ensure_built(dir: &Path) -> Result<()> {
-    let present = ["master-station", "slave-station", "teleop-ctl"]
-        .iter()
-        .all(|b| dir.join(b).exists());
+    let present = [
+        "master-station",
+        "slave-station",
+        "teleop-ctl",
+        "teleop-relay",
+    ]
+    .iter()
+    .all(|b| dir.join(b).exists());
     if present || std::env::var_os("STATION_BIN_DIR").is_some() {
         return Ok(());
     }
@@ -80,6 +85,8 @@ fn ensure_built(dir: &Path) -> Result<()> {
         "slave-station",
         "-p",
         "teleop-ctl",
+        "-p",
+        "teleop-relay",
     ]);
     match profile.as_str() {
         "debug" => {}
@@ -103,8 +110,8 @@ fn ensure_built(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Path of a station binary (`master-station`, `slave-station` or the operator console
-/// `teleop-ctl`), built if needed.
+/// Path of a station binary (`master-station`, `slave-station`, the operator console
+/// `teleop-ctl` or the impairment relay `teleop-relay`), built if needed.
 pub fn bin(name: &str) -> Result<PathBuf> {
     static BUILT: OnceLock<std::result::Result<PathBuf, String>> = OnceLock::new();
     let dir = BUILT
