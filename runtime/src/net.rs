@@ -141,10 +141,54 @@ pub struct NetArgs {
     /// (see `docs/stations.md#benchmarks`). Applied after the config file.
     #[arg(long, value_enum)]
     pub transport: Option<Transport>,
+    /// The longest round trip the link is expected to have, ms [default: 25]: the session
+    /// handshake must fit in zenoh's open timeout, set from it (see [`recovery_defaults`]).
+    /// Raise it for long links (satellite: 700).
+    #[arg(long, value_name = "MS")]
+    pub link_rtt_ms: Option<u32>,
     /// Any other zenoh config change as `KEY:VALUE` (VALUE in JSON5), e.g.
     /// `--cfg 'transport/unicast/open_timeout:5000'` (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
     pub cfg: Vec<String>,
+}
+
+/// The round trip assumed without `--link-rtt-ms`, ms.
+pub const DEFAULT_LINK_RTT_MS: u32 = 25;
+
+/// The link-recovery settings every session gets unless its config file or `--cfg` sets them,
+/// for a link whose round trip is at most `rtt_ms`. With zenoh's defaults (lease 10 s, connect
+/// retries backing off 1 -> 2 -> 4 s, open timeout 10 s) a pair took up to 1.7 s (TCP) and
+/// 11.2 s (UDP) after a cut to come back; with these, 0-89 ms after the link's return, for
+/// cuts of 0.2-30 s on either side, TCP and UDP (measured in the namespace lab, see
+/// `docs/bench/2026-12-16-link-recovery.md`):
+///
+/// - `transport/link/tx/lease` 250 ms, `keep_alive` 5 (one every 50 ms): each side drops a
+///   session it has not heard from for 250 ms (above the largest HOLD budget, 100 ms, below
+///   TCP's second retransmission), so both sides forget a dead session at about the same
+///   time and a new one can be opened at once;
+/// - `connect/retry` every 25 ms, without back-off;
+/// - `transport/unicast/open_timeout` `max(100, 4 * rtt)` ms: an attempt into a dead link
+///   hangs this long, so it bounds the recovery; the handshake takes two round trips;
+/// - `transport/unicast/accept_timeout` `max(1000, 6 * rtt)` ms: half-open accepts clear.
+#[must_use]
+pub fn recovery_defaults(rtt_ms: u32) -> [(&'static str, String); 5] {
+    let rtt = u64::from(rtt_ms);
+    [
+        ("transport/link/tx/lease", "250".into()),
+        ("transport/link/tx/keep_alive", "5".into()),
+        (
+            "connect/retry",
+            "{period_init_ms:25,period_max_ms:25,period_increase_factor:1}".into(),
+        ),
+        (
+            "transport/unicast/open_timeout",
+            (4 * rtt).max(100).to_string(),
+        ),
+        (
+            "transport/unicast/accept_timeout",
+            (6 * rtt).max(1000).to_string(),
+        ),
+    ]
 }
 
 fn insert(config: &mut Config, key: &str, value: String) -> Result<(), NetError> {
@@ -201,6 +245,13 @@ impl NetArgs {
                 "transport/unicast/qos/enabled",
                 (!low).to_string(),
             )?;
+        }
+        // Link recovery: ours, unless the file changed zenoh's default for the key.
+        let zenoh_default = Config::default();
+        for (key, value) in recovery_defaults(self.link_rtt_ms.unwrap_or(DEFAULT_LINK_RTT_MS)) {
+            if config.get_json(key).ok() == zenoh_default.get_json(key).ok() {
+                insert(&mut config, key, value)?;
+            }
         }
         for kv in &self.cfg {
             let (key, value) = kv
@@ -273,6 +324,38 @@ mod tests {
             listen: listen.iter().map(|s| (*s).to_owned()).collect(),
             ..NetArgs::default()
         }
+    }
+
+    #[test]
+    fn recovery_defaults_apply_unless_overridden() {
+        let get = |a: &NetArgs, k: &str| a.zenoh_config().unwrap().get_json(k).unwrap();
+        let plain = NetArgs::default();
+        assert_eq!(get(&plain, "transport/link/tx/lease"), "250");
+        assert_eq!(get(&plain, "transport/link/tx/keep_alive"), "5");
+        assert_eq!(get(&plain, "transport/unicast/open_timeout"), "100");
+        assert_eq!(get(&plain, "transport/unicast/accept_timeout"), "1000");
+        assert!(get(&plain, "connect/retry").contains("\"period_max_ms\":25"));
+        let long = NetArgs {
+            link_rtt_ms: Some(700),
+            ..NetArgs::default()
+        };
+        assert_eq!(get(&long, "transport/unicast/open_timeout"), "2800");
+        assert_eq!(get(&long, "transport/unicast/accept_timeout"), "4200");
+        let cfg = NetArgs {
+            cfg: vec!["transport/link/tx/lease:10000".into()],
+            ..NetArgs::default()
+        };
+        assert_eq!(get(&cfg, "transport/link/tx/lease"), "10000");
+        // A config file that sets a key keeps its value.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("z.json5");
+        std::fs::write(&file, "{ transport: { link: { tx: { lease: 3000 } } } }").unwrap();
+        let from_file = NetArgs {
+            config: Some(file),
+            ..NetArgs::default()
+        };
+        assert_eq!(get(&from_file, "transport/link/tx/lease"), "3000");
+        assert_eq!(get(&from_file, "transport/link/tx/keep_alive"), "5");
     }
 
     #[test]

@@ -30,18 +30,43 @@ fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
 }
 
 /// Runs the pair over a relay started with `relay_args` (besides its endpoints, seed and
-/// summary); `slave_toml` is added to the slave's config.
-fn run(dir: &Path, relay_args: &[&str], slave_toml: &str) -> Result<Outcome> {
+/// summary); `slave_toml` is added to the slave's config; both stations are told the link's
+/// round trip is at most `rtt_ms` (`--link-rtt-ms`: zenoh's open timeout must fit it).
+fn run(dir: &Path, relay_args: &[&str], slave_toml: &str, rtt_ms: u32) -> Result<Outcome> {
+    run_over("tcp", dir, relay_args, slave_toml, rtt_ms)
+}
+
+/// [`run`] over `proto` (`tcp` or `udp`). Over UDP the slave also listens on TCP (the harness
+/// waits for that port) and the master's TCP endpoint leads nowhere: only the UDP path through
+/// the relay carries the pair.
+fn run_over(
+    proto: &str,
+    dir: &Path,
+    relay_args: &[&str],
+    slave_toml: &str,
+    rtt_ms: u32,
+) -> Result<Outcome> {
+    let rtt = rtt_ms.to_string();
     let slave_port = free_port()?;
     let relay_port = free_port()?;
+    let (slave_udp, master_udp) = (
+        format!("udp/127.0.0.1:{slave_port}"),
+        format!("udp/127.0.0.1:{relay_port}"),
+    );
+    let mut slave_args = vec!["--link-rtt-ms", rtt.as_str()];
+    let mut master_args = slave_args.clone();
+    if proto == "udp" {
+        slave_args.extend(["--listen", slave_udp.as_str()]);
+        master_args.extend(["--connect", master_udp.as_str()]);
+    }
     let toml = format!("{SLAVE_NEAR_START_TOML}{slave_toml}");
-    let mut slave = start_slave(dir, slave_port, SLAVE_S, &toml, &[])?;
+    let mut slave = start_slave(dir, slave_port, SLAVE_S, &toml, &slave_args)?;
     slave.wait_listening(slave_port, Duration::from_secs(20))?;
     let mut args: Vec<String> = [
         "--listen",
-        &format!("tcp/127.0.0.1:{relay_port}"),
+        &format!("{proto}/127.0.0.1:{relay_port}"),
         "--forward",
-        &format!("tcp/127.0.0.1:{slave_port}"),
+        &format!("{proto}/127.0.0.1:{slave_port}"),
         "--seed",
         "7",
         "--summary",
@@ -54,8 +79,14 @@ fn run(dir: &Path, relay_args: &[&str], slave_toml: &str) -> Result<Outcome> {
     .collect();
     args.extend(relay_args.iter().map(|s| (*s).to_owned()));
     let mut relay = Station::start("teleop-relay", "relay", &args, dir)?;
-    relay.wait_listening(relay_port, Duration::from_secs(10))?;
-    let mut master = start_master(dir, relay_port, MASTER_S, "master", &[])?;
+    let master_tcp_port = if proto == "udp" {
+        std::thread::sleep(Duration::from_millis(300));
+        free_port()? // nothing listens there
+    } else {
+        relay.wait_listening(relay_port, Duration::from_secs(10))?;
+        relay_port
+    };
+    let mut master = start_master(dir, master_tcp_port, MASTER_S, "master", &master_args)?;
     for (s, secs) in [
         (&mut master, MASTER_S),
         (&mut slave, SLAVE_S),
@@ -110,7 +141,7 @@ fn constant_delay_of_100_ms_each_way_holds_nothing_and_rejects_nothing() -> Resu
     let _serial = serial();
     let dir = tempfile::tempdir()?;
     diagnosed(dir.path(), |dir| {
-        let o = run(dir, &["--delay-ms", "100"], "")?;
+        let o = run(dir, &["--delay-ms", "100"], "", 250)?;
         let Some(t_en) = first_enabled(&o.slave) else {
             bail!("the slave never reached ENABLED");
         };
@@ -155,7 +186,7 @@ fn jitter_is_played_out_without_a_hold() -> Result<()> {
             "--jitter-distribution",
             "normal",
         ];
-        let o = run(dir, &args, "")?;
+        let o = run(dir, &args, "", 120)?;
         let Some(t_en) = first_enabled(&o.slave) else {
             bail!("the slave never reached ENABLED on a jittery link");
         };
@@ -186,7 +217,7 @@ fn a_partition_holds_and_the_pair_comes_back_without_a_jump() -> Result<()> {
     let _serial = serial();
     let dir = tempfile::tempdir()?;
     diagnosed(dir.path(), |dir| {
-        let o = run(dir, &["--cut-at-s", "4", "--cut-for-s", "1"], "")?;
+        let o = run(dir, &["--cut-at-s", "4", "--cut-for-s", "1"], "", 25)?;
         let tr = transitions(&o.slave);
         let Some(hold) = tr
             .iter()
@@ -237,7 +268,7 @@ fn a_step_of_the_delay_holds_less_than_a_second() -> Result<()> {
              [[change]]\nat_s = 4.0\nlink = { delay_ms = 150.0 }\n\
              [[change]]\nat_s = 7.0\nlink = { delay_ms = 0.0 }\n",
         )?;
-        let o = run(dir, &["--profile", &profile.display().to_string()], "")?;
+        let o = run(dir, &["--profile", &profile.display().to_string()], "", 350)?;
         let Some(t_en) = first_enabled(&o.slave) else {
             bail!("the slave never reached ENABLED");
         };
@@ -260,6 +291,102 @@ fn a_step_of_the_delay_holds_less_than_a_second() -> Result<()> {
             .last();
         if last.as_ref().is_some_and(|t| t.1 != "enabled") {
             bail!("not ENABLED at the end: {last:?}");
+        }
+        Ok(())
+    })
+}
+
+/// When the slave's link came back after the HOLD that began at transition `hold`, measured
+/// from the link's return: the HOLD came `detect_ms` after the last setpoint before the cut,
+/// so the cut began at `t_hold - detect` and the link returned `cut_s` later.
+fn recovery_ms(o: &Outcome, cut_s: f64) -> Option<f64> {
+    let tr = transitions(&o.slave);
+    let hold = tr
+        .iter()
+        .position(|t| t.1 == "hold" && t.2 == "link_stale")?;
+    let restored = tr[hold + 1..].iter().find(|t| t.2 == "link_restored")?;
+    let detect_s = num(&o.slave, &["hold", "detect_ms_max"]) / 1e3;
+    Some((restored.3 - (tr[hold].3 - detect_s) - cut_s) * 1e3)
+}
+
+#[test]
+fn udp_loss_of_5_percent_holds_nothing() -> Result<()> {
+    let _serial = serial();
+    let dir = tempfile::tempdir()?;
+    diagnosed(dir.path(), |dir| {
+        let o = run_over("udp", dir, &["--loss", "0.05"], "", 25)?;
+        let Some(t_en) = first_enabled(&o.slave) else {
+            bail!("the slave never reached ENABLED over a lossy UDP link");
+        };
+        let (holds, _) = holds_between(&o.slave, t_en, master_window_end());
+        let lost = num(&o.relay, &["directions", "up", "lost_random"]);
+        let sent = num(&o.relay, &["directions", "up", "chunks_in"]);
+        let gaps = num(&o.slave, &["link", "seq_gaps"]);
+        let tracking = num(&o.slave, &["tracking_error_m", "max"]);
+        println!(
+            "ENABLED at {t_en:.2} s; {holds} HOLD after it; the relay lost {lost} of {sent} \
+             datagrams up; the slave saw {gaps} sequence gaps; tracking max {:.3} mm",
+            tracking * 1e3
+        );
+        if holds != 0 {
+            bail!("{holds} HOLD(s) on 5 % loss");
+        }
+        if !(lost > 0.03 * sent && lost < 0.07 * sent) {
+            bail!("the relay lost {lost} of {sent}: not about 5 %");
+        }
+        if gaps < 0.5 * lost {
+            bail!("the slave saw {gaps} gaps for {lost} lost datagrams: the loss did not reach it");
+        }
+        // The slave follows its own command: a lost setpoint is coasted over (1 ms).
+        if tracking > 3e-3 {
+            bail!("tracking error {tracking} m");
+        }
+        Ok(())
+    })
+}
+
+#[test]
+fn udp_partition_recovers_soon_after_the_heal() -> Result<()> {
+    let _serial = serial();
+    let dir = tempfile::tempdir()?;
+    diagnosed(dir.path(), |dir| {
+        let o = run_over(
+            "udp",
+            dir,
+            &["--cut-at-s", "4", "--cut-for-s", "1.5"],
+            "",
+            25,
+        )?;
+        let Some(rec) = recovery_ms(&o, 1.5) else {
+            bail!("no HOLD (link_stale) and recovery around the cut");
+        };
+        let dropped = num(&o.relay, &["directions", "up", "dropped_outage"]);
+        println!(
+            "the link back {rec:.0} ms after the heal; {dropped} datagrams dropped by the cut"
+        );
+        // 300 ms is the target (measured well under it); a noisy host's stalls come on top.
+        if rec > 600.0 {
+            bail!("the link came back {rec} ms after the heal");
+        }
+        Ok(())
+    })
+}
+
+#[test]
+fn tcp_partition_recovers_soon_after_the_heal() -> Result<()> {
+    let _serial = serial();
+    let dir = tempfile::tempdir()?;
+    diagnosed(dir.path(), |dir| {
+        let o = run(dir, &["--cut-at-s", "4", "--cut-for-s", "2"], "", 25)?;
+        let Some(rec) = recovery_ms(&o, 2.0) else {
+            bail!("no HOLD (link_stale) and recovery around the cut");
+        };
+        println!(
+            "the link back {rec:.0} ms after the heal ({} stale)",
+            stale(&o.slave)
+        );
+        if rec > 600.0 {
+            bail!("the link came back {rec} ms after the heal");
         }
         Ok(())
     })

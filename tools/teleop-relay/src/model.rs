@@ -23,7 +23,7 @@
 //! - **Over a stream (TCP)** nothing is dropped or duplicated (the receiver would lose the
 //!   stream's framing): a lost chunk is what TCP makes of it, a head-of-line stall of one
 //!   retransmission timeout (`rto_ms`, default 200 ms, Linux's minimum), and a chunk never
-//!   leaves before the one in front of it.
+//!   leaves before the one in front of it in its own connection ([`StreamOrder`]).
 //! - **Over datagrams (UDP)** a lost chunk is dropped, `duplicate` sends a second copy,
 //!   `reorder` sends a chunk at once, without the delay, so that it overtakes those in the
 //!   delay line (netem's `reorder`; it needs a delay to act), and jitter reorders as it does on
@@ -243,7 +243,29 @@ pub struct ShaperCounts {
     pub reader_paused: u64,
 }
 
-/// The state of one direction: the impairment in force and the random processes behind it.
+/// The order of one stream (one direction of one TCP connection): a chunk never leaves before
+/// the one in front of it. One per connection, not per direction: two connections are two
+/// streams, and a stall of one (a partition's back-off) does not hold the other.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StreamOrder {
+    last_s: f64,
+}
+
+impl StreamOrder {
+    /// The departure of a chunk the shaper let go at `at_s`, in order; remembered.
+    pub fn place(&mut self, at_s: f64) -> f64 {
+        self.last_s = self.last_s.max(at_s);
+        self.last_s
+    }
+
+    /// Nothing leaves before `t_s` any more (a stall outside the shaper held the line).
+    pub fn hold_until(&mut self, t_s: f64) {
+        self.last_s = self.last_s.max(t_s);
+    }
+}
+
+/// The state of one direction: the impairment in force and the random processes behind it
+/// (one per direction, shared by every connection: the same path, the same bottleneck).
 #[derive(Clone, Debug)]
 pub struct Shaper {
     imp: Impairment,
@@ -254,8 +276,6 @@ pub struct Shaper {
     ge_bad: bool,
     /// Theoretical arrival time of the token bucket (GCRA), s.
     tat_s: f64,
-    /// Departure of the previous chunk (streams keep order), s.
-    last_release_s: f64,
     counts: ShaperCounts,
 }
 
@@ -272,7 +292,6 @@ impl Shaper {
             loss_z: None,
             ge_bad: false,
             tat_s: 0.0,
-            last_release_s: 0.0,
             counts: ShaperCounts::default(),
         }
     }
@@ -293,17 +312,6 @@ impl Shaper {
     /// What the shaper did so far.
     pub fn counts(&self) -> ShaperCounts {
         self.counts
-    }
-
-    /// Departure of the last chunk admitted, s (streams: nothing may leave before it).
-    pub fn last_release_s(&self) -> f64 {
-        self.last_release_s
-    }
-
-    /// Moves the stream's release floor (a stall outside the shaper, e.g. an outage, delayed
-    /// the chunk in front): later chunks do not leave before `t_s`.
-    pub fn push_release_floor(&mut self, t_s: f64) {
-        self.last_release_s = self.last_release_s.max(t_s);
     }
 
     /// Decides the fate of a chunk of `len` bytes that arrived at `now_s`.
@@ -356,14 +364,10 @@ impl Shaper {
             self.counts.reordered += 1;
         }
         let mut at_s = depart_s + delay_s;
-        if stream {
-            if lost.is_some() {
-                self.counts.stalled_by_loss += 1;
-                at_s += self.imp.rto_ms / 1e3;
-            }
-            at_s = at_s.max(self.last_release_s);
+        if stream && lost.is_some() {
+            self.counts.stalled_by_loss += 1;
+            at_s += self.imp.rto_ms / 1e3;
         }
-        self.last_release_s = self.last_release_s.max(at_s);
 
         let copies =
             if !stream && self.imp.duplicate > 0.0 && self.rng.random::<f64>() < self.imp.duplicate
@@ -643,19 +647,24 @@ mod tests {
             ..Impairment::default()
         };
         let (s, fates) = run(imp, Carriage::Stream, 10_000);
+        let mut order = StreamOrder::default();
         let at: Vec<f64> = fates
             .iter()
             .map(|f| match f {
                 Fate::Forward {
                     at_s, copies: 1, ..
-                } => *at_s,
+                } => order.place(*at_s),
                 other => panic!("a stream dropped or duplicated a chunk: {other:?}"),
             })
             .collect();
         assert!(at.windows(2).all(|w| w[1] >= w[0]));
         assert!(s.counts().stalled_by_loss > 100);
         // Each stall holds the line for about one RTO: the longest delay is at least 200 ms.
-        let max = delays_ms(&fates).into_iter().fold(0.0, f64::max);
+        let max = at
+            .iter()
+            .enumerate()
+            .map(|(i, a)| (a - i as f64 * 1e-3) * 1e3)
+            .fold(0.0, f64::max);
         assert!(max >= 200.0, "longest delay {max} ms");
     }
 

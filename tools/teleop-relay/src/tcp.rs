@@ -16,7 +16,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 use crate::link::{Closable, DOWN, Link, UP, lock, sleep_until, tcp_retransmit_after};
-use crate::model::Fate;
+use crate::model::{Fate, StreamOrder};
 
 /// How a byte stream is cut into chunks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -86,6 +86,8 @@ struct QueueState {
     items: VecDeque<Item>,
     bytes: usize,
     closed: bool,
+    /// This stream's order (per connection: another connection is another stream).
+    order: StreamOrder,
 }
 
 /// One direction of one connection: the queue between its reader and its writer, and the
@@ -268,7 +270,7 @@ fn reader(link: &Link, mut src: TcpStream, pipe: &Pipe, framing: Framing) {
 
 /// Queues a chunk, or writes it at once if it is due, nothing waits before it and no
 /// partition is in force. `false` when the connection is closed.
-fn push(link: &Link, pipe: &Pipe, item: Item) -> bool {
+fn push(link: &Link, pipe: &Pipe, mut item: Item) -> bool {
     let mut q = lock(&pipe.queue);
     while q.bytes > QUEUE_LIMIT_BYTES && !q.closed {
         q = pipe.changed.wait(q).unwrap_or_else(|p| p.into_inner());
@@ -276,6 +278,7 @@ fn push(link: &Link, pipe: &Pipe, item: Item) -> bool {
     if q.closed {
         return false;
     }
+    item.at_s = q.order.place(item.at_s);
     if q.items.is_empty() && item.at_s <= link.now_s() && link.outage(pipe.d).is_none() {
         let mut out = lock(&pipe.out);
         drop(q);
@@ -351,10 +354,9 @@ fn hold_through_partition(link: &Link, pipe: &Pipe) {
     for item in q.items.iter_mut() {
         item.at_s = item.at_s.max(release_s);
     }
+    q.order.hold_until(release_s);
     drop(q);
-    let mut dir = link.dir(pipe.d);
-    dir.held_by_outage += held;
-    dir.shaper.push_release_floor(release_s);
+    link.dir(pipe.d).held_by_outage += held;
 }
 
 #[cfg(test)]
