@@ -287,8 +287,7 @@ fn a_step_of_the_delay_holds_less_than_a_second() -> Result<()> {
         }
         let last = transitions(&o.slave)
             .into_iter()
-            .filter(|t| t.3 < master_window_end())
-            .last();
+            .rfind(|t| t.3 < master_window_end());
         if last.as_ref().is_some_and(|t| t.1 != "enabled") {
             bail!("not ENABLED at the end: {last:?}");
         }
