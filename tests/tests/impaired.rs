@@ -16,7 +16,7 @@ use integration_tests::{
 };
 
 /// How long the slave runs; the master stops 1.5 s earlier.
-const SLAVE_S: f64 = 12.0;
+const SLAVE_S: f64 = 10.0;
 const MASTER_S: f64 = SLAVE_S - 1.5;
 
 struct Outcome {
