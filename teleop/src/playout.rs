@@ -205,11 +205,6 @@ impl<T: Copy> Playout<T> {
         self.waiting.is_empty()
     }
 
-    /// Forgets what waits (e.g. when the link is declared lost); the estimates are kept.
-    pub fn clear(&mut self) {
-        self.waiting.clear();
-    }
-
     /// Takes a value that arrived at `arrival_ns` (this station's monotonic clock), sent at
     /// `sent_ns` (the sender's clock) with sequence number `seq`.
     pub fn push(&mut self, value: T, seq: u64, sent_ns: u64, arrival_ns: u64) {

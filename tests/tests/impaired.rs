@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use integration_tests::{
-    SLAVE_NEAR_START_TOML, Station, diagnosed, free_port, read_json, serial, start_master,
+    SLAVE_NEAR_START_TOML, Station, diagnosed, free_port, num, read_json, serial, start_master,
     start_slave, transitions, write_file,
 };
 
@@ -23,10 +23,6 @@ struct Outcome {
     slave: serde_json::Value,
     master: serde_json::Value,
     relay: serde_json::Value,
-}
-
-fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
-    integration_tests::num(v, path)
 }
 
 /// Runs the pair over a relay started with `relay_args` (besides its endpoints, seed and

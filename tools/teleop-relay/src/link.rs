@@ -268,7 +268,7 @@ impl Link {
         }
     }
 
-    /// Sets the impairment of the directions `which` covers.
+    /// Sets the impairment of direction `d` (`UP` or `DOWN`).
     pub fn set_impairment(&self, d: usize, imp: Impairment) {
         self.dir(d).shaper.set_impairment(imp);
     }

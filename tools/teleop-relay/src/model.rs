@@ -101,6 +101,14 @@ const fn default_queue_kb() -> f64 {
 }
 
 impl Rate {
+    /// No limit (0 Mbit/s), with the default bucket and queue: what `rate=off` sets, and the
+    /// base a `rate.<field>=` setting starts from.
+    pub const OFF: Rate = Rate {
+        mbit_s: 0.0,
+        burst_kb: default_burst_kb(),
+        queue_kb: default_queue_kb(),
+    };
+
     fn bytes_per_s(&self) -> f64 {
         self.mbit_s * 1e6 / 8.0
     }
@@ -155,16 +163,6 @@ impl Default for Impairment {
 }
 
 impl Impairment {
-    /// Whether a chunk always leaves the moment it arrives (the relay's fast path).
-    pub fn is_transparent(&self) -> bool {
-        self.delay_ms == 0.0
-            && self.jitter_ms == 0.0
-            && self.loss == 0.0
-            && self.gilbert_elliott.is_none()
-            && self.duplicate == 0.0
-            && self.rate.is_none()
-    }
-
     /// The impairment a fraction `f` (0..=1) of the way from `self` to `to`: the numbers that
     /// can change gradually (delay, jitter, loss, duplication, reordering, correlations) are
     /// interpolated, the rest switch to `to`'s at once.

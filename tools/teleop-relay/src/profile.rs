@@ -192,11 +192,7 @@ impl Settings {
             "gilbert_elliott" | "rate" if value == "off" => {
                 // An explicit "off" is a zero-effect model; apply_to keeps None for absent.
                 if key == "rate" {
-                    self.rate = Some(Rate {
-                        mbit_s: 0.0,
-                        burst_kb: 16.0,
-                        queue_kb: 256.0,
-                    });
+                    self.rate = Some(Rate::OFF);
                 } else {
                     self.gilbert_elliott = Some(GilbertElliott {
                         p: 0.0,
@@ -227,11 +223,7 @@ impl Settings {
                 self.gilbert_elliott = Some(ge);
             }
             k if k.starts_with("rate.") => {
-                let mut rate = self.rate.or(current.rate).unwrap_or(Rate {
-                    mbit_s: 0.0,
-                    burst_kb: 16.0,
-                    queue_kb: 256.0,
-                });
+                let mut rate = self.rate.or(current.rate).unwrap_or(Rate::OFF);
                 let v = num()?;
                 match &k["rate.".len()..] {
                     "mbit_s" => rate.mbit_s = v,
