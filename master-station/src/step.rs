@@ -27,7 +27,8 @@ use station_runtime::recorder::{
 use station_runtime::records::{self, Field, Fields};
 use station_runtime::rt::{PhaseShift, Tick};
 use station_runtime::skeleton::{
-    Beat, CommonChannels, ControlStep, Input, InputSpec, Outlet, OutputSpec, Station, StepIo,
+    Accepted, Beat, CommonChannels, ControlStep, Input, InputSpec, Outlet, OutputSpec, Station,
+    StepIo,
 };
 use station_runtime::station::RxCounters;
 use teleop::device::{MasterDevice, SimMasterDevice};
@@ -248,10 +249,10 @@ pub async fn slave_states(
         arrivals: 0,
     };
     let input = st
-        .input(spec, move |s, at, counters| {
-            counters.note_delivery_excess(delivery.excess_ns(at.unix_ns, s.sent_ns));
+        .input(spec, move |s, at, _| {
+            let excess = delivery.excess_ns(at.unix_ns, s.sent_ns);
             acks.acked(s.last_applied_setpoint_seq, at.unix_ns);
-            Ok(())
+            Ok(Accepted::with_excess(excess))
         })
         .await?;
     Ok(input)

@@ -128,6 +128,28 @@ pub struct InputSpec<T, R: 'static> {
     pub arrivals: usize,
 }
 
+/// What an input's gate measured of a message it accepted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Accepted {
+    /// How much longer than the fastest recent delivery the message took, ns (the gate's
+    /// `teleop::gate::StalenessFilter::excess_ns`; 0 when the gate does not measure it). The
+    /// skeleton notes it in the input's counters (the link rule's noise estimate) and hands it
+    /// on with the message on the arrivals ring (a playout buffer's delay estimate), so the
+    /// delay is measured once, by the filter that also decides staleness.
+    pub excess_ns: u64,
+}
+
+impl Accepted {
+    /// Accepted with the delivery excess `excess_ns` as a staleness filter gives it (negative,
+    /// a message faster than the floor so far, counts as 0).
+    #[must_use]
+    pub fn with_excess(excess_ns: i128) -> Self {
+        Self {
+            excess_ns: u64::try_from(excess_ns.max(0)).unwrap_or(u64::MAX),
+        }
+    }
+}
+
 /// An accepted message and its arrival (`rt::monotonic_ns`), on an input's arrivals ring.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Arrived<T> {
@@ -135,6 +157,8 @@ pub struct Arrived<T> {
     pub value: T,
     /// When it arrived, `rt::monotonic_ns`.
     pub mono_ns: u64,
+    /// Its delivery excess, ns ([`Accepted::excess_ns`]).
+    pub excess_ns: u64,
 }
 
 /// A station input: the control thread's end of its latest-value buffer and its counters.
@@ -460,8 +484,8 @@ impl Station {
     }
 
     /// Subscribes to an input: each payload is decoded as `T` and passed through `gate`
-    /// (which may reject it, and notes what it measures in the counters); accepted ones are
-    /// counted, recorded and published to the returned [`Input`], rejected ones counted,
+    /// (which may reject it, or accept it with its delivery excess, [`Accepted`]); accepted
+    /// ones are counted, recorded and published to the returned [`Input`], rejected ones counted,
     /// recorded on `/<role>/rejected` and logged one line per burst. The first input is the
     /// station's main one (the summary's `link` counts it).
     pub async fn input<T, R, G>(
@@ -471,7 +495,7 @@ impl Station {
     ) -> Result<Input<T>, StationError>
     where
         T: Payload + Copy + Default + Send + 'static,
-        G: FnMut(&T, &Arrival, &RxCounters) -> Result<(), RejectReason> + Send + 'static,
+        G: FnMut(&T, &Arrival, &RxCounters) -> Result<Accepted, RejectReason> + Send + 'static,
     {
         let (writer, reader) = handover::latest(T::default());
         let writer = Mutex::new(writer);
@@ -506,17 +530,18 @@ impl Station {
                     unix_ns: unix_time_ns(),
                 };
                 let bytes = sample.payload().to_bytes();
-                let verdict: Result<T, (RejectReason, Option<DecodeError>)> =
+                let verdict: Result<(T, Accepted), (RejectReason, Option<DecodeError>)> =
                     match decode_as::<T>(&bytes) {
                         Ok(v) => match gate.lock() {
-                            Ok(mut g) => g(&v, &arrival, &c).map(|()| v).map_err(|r| (r, None)),
-                            Err(_) => Ok(v),
+                            Ok(mut g) => g(&v, &arrival, &c).map(|a| (v, a)).map_err(|r| (r, None)),
+                            Err(_) => Ok((v, Accepted::default())),
                         },
                         Err(e) => Err((RejectReason::of(&e), Some(e))),
                     };
                 match verdict {
-                    Ok(v) => {
+                    Ok((v, accepted)) => {
                         c.accept(v.into_seq());
+                        c.note_delivery_excess(accepted.excess_ns);
                         if let Ok(mut w) = writer.lock() {
                             w.publish_at(v, arrival.mono_ns);
                         }
@@ -524,6 +549,7 @@ impl Station {
                             tx.push(Arrived {
                                 value: v,
                                 mono_ns: arrival.mono_ns,
+                                excess_ns: accepted.excess_ns,
                             });
                         }
                         if let Some((h, ch)) = &rec {

@@ -320,10 +320,10 @@ pub struct RxCounters {
 }
 
 impl RxCounters {
-    /// Notes the delivery excess of a valid message (negative counts as 0).
-    pub fn note_delivery_excess(&self, excess_ns: i128) {
-        let ns = u64::try_from(excess_ns.max(0)).unwrap_or(u64::MAX);
-        self.delivery_excess_ns.fetch_max(ns, Ordering::Relaxed);
+    /// Notes the delivery excess of a valid message (the skeleton does, from its gate).
+    pub(crate) fn note_delivery_excess(&self, excess_ns: u64) {
+        self.delivery_excess_ns
+            .fetch_max(excess_ns, Ordering::Relaxed);
     }
 
     /// The largest delivery excess since the previous call, ns, and a reset (lock-free: for

@@ -327,7 +327,7 @@ fn skeleton_step_io_steady_state_allocates_nothing() {
 
 #[test]
 fn playout_buffer_steady_state_allocates_nothing() {
-    use teleop::playout::{Playout, PlayoutSettings};
+    use teleop::playout::{Playout, PlayoutSettings, Stamp};
     const MS: u64 = 1_000_000;
     let mut p: Playout<[f64; 4]> = Playout::new(PlayoutSettings::default(), MS);
     // Jittery arrivals (0..30 ms), a reordered pair and a duplicate now and then, a 300 ms
@@ -346,7 +346,13 @@ fn playout_buffer_steady_state_allocates_nothing() {
             let now = tick * MS;
             while next < pending.len() && pending[next].0 <= now {
                 let (at, k) = pending[next];
-                p.push([k as f64; 4], k, 10 * MS + k * MS, at);
+                // The delivery excess above the fastest (1 ms) delay.
+                let stamp = Stamp {
+                    seq: k,
+                    sent_ns: k * MS,
+                    excess_ns: at.saturating_sub(k * MS + MS),
+                };
+                p.push([k as f64; 4], stamp, at);
                 next += 1;
             }
             if p.tick(now, 40 * MS).is_some() {

@@ -29,7 +29,7 @@ use protocol::{Setpoint, SlaveState, StationRole};
 use station_runtime::net::NetArgs;
 use station_runtime::probe::{sample_capacity, write_slave_samples};
 use station_runtime::records::ArrivedSetpoint;
-use station_runtime::skeleton::{ControlSpec, InputSpec, OutputSpec, Station, StepIo};
+use station_runtime::skeleton::{Accepted, ControlSpec, InputSpec, OutputSpec, Station, StepIo};
 use station_runtime::station::{StationArgs, configure, init_tracing, station_tokio_runtime};
 use teleop::gate::{RejectReason, StalenessFilter};
 use teleop::playout::Playout;
@@ -111,8 +111,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
             if excess > max_extra_ns {
                 return Err(RejectReason::Stale);
             }
-            counters.note_delivery_excess(excess);
-            Ok(())
+            Ok(Accepted::with_excess(excess))
         })
         .await?;
     let commands = st.operator_commands(false).await?;

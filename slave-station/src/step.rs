@@ -24,7 +24,7 @@ use station_runtime::skeleton::{CommonChannels, ControlStep, Station, StepIo};
 use teleop::device::{SimSlaveRobot, SlaveRobot};
 use teleop::link::{LinkHealthSnapshot, LinkRule};
 use teleop::machine::Transition;
-use teleop::playout::Playout;
+use teleop::playout::{Playout, Stamp};
 use teleop::slave::{SlaveCore, SlaveInput, SlaveOutput};
 use teleop::stats::LatencyHistogram;
 
@@ -104,7 +104,14 @@ impl ControlStep for SlaveControl {
         // the one to follow. The buffer's delay is bounded by what the HOLD budget leaves.
         let playout = &mut self.playout;
         if let Some(ring) = self.io.arrivals.as_mut() {
-            ring.drain(|a| playout.push(a.value, a.value.seq, a.value.sent_ns, a.mono_ns));
+            ring.drain(|a| {
+                let stamp = Stamp {
+                    seq: a.value.seq,
+                    sent_ns: a.value.sent_ns,
+                    excess_ns: a.excess_ns,
+                };
+                playout.push(a.value, stamp, a.mono_ns);
+            });
         }
         let period_s = core.period_s();
         let cap_s = (core.link().budget_s() - 4.0 * period_s).max(0.0);

@@ -2,11 +2,18 @@
 //! pace the master sent them, a bounded, adaptive delay later.
 //!
 //! A setpoint sent at `sent` is due at `sent + floor + P`, where `floor` is the fastest recent
-//! delivery (offset of the two clocks included, as in [`crate::gate::StalenessFilter`]) and
-//! `P` the playout delay; one that arrives later than that (delivery excess above `P`) is due
-//! on arrival. Each tick, the newest due setpoint is the one the control core follows; older
+//! delivery (offset of the two clocks included) and `P` the playout delay; one that arrives
+//! later than that (delivery excess above `P`) is due on arrival. The delivery excess comes
+//! with each value: it is the receive gate's [`crate::gate::StalenessFilter::excess_ns`], the
+//! same measure that decides staleness, so the buffer follows the gate's floor (and its
+//! re-baseline after a step of the delay) instead of keeping a second estimate that would lag
+//! behind it. Each tick, the newest due setpoint is the one the control core follows; older
 //! ones still waiting are superseded, and one older than a setpoint already applied (reordered
-//! on the way) is dropped.
+//! on the way) is dropped. A value whose sequence number goes back while its send time goes
+//! forward comes from a restarted sender (a new master process counts from 0 again): the
+//! buffer starts afresh with it (the old sender's values still waiting are dropped), rather
+//! than taking every value of the new sender for a reordered one until its count passes
+//! the old one's.
 //!
 //! **The playout delay adapts, within bounds.** Its target is the `quantile` (0.99) of the
 //! delivery excess over the last two to four seconds plus `margin_ms`, at most `max_ms` and at
@@ -27,9 +34,6 @@
 //!
 //! Pure code: time in nanoseconds, fixed-size storage, never allocates after construction.
 
-use std::time::Duration;
-
-use crate::gate::StalenessFilter;
 use crate::stats::LatencyHistogram;
 
 /// How the playout delay is chosen.
@@ -107,6 +111,17 @@ struct Waiting<T> {
     due_ns: u64,
 }
 
+/// What the buffer needs to know of a value besides the value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stamp {
+    /// The sender's sequence number.
+    pub seq: u64,
+    /// When it was sent, the sender's clock, ns.
+    pub sent_ns: u64,
+    /// How much longer than the fastest recent delivery it took, ns (the receive gate's).
+    pub excess_ns: u64,
+}
+
 /// A setpoint the buffer released.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Released<T> {
@@ -133,6 +148,8 @@ pub struct PlayoutStats {
     pub dropped_reordered: u64,
     /// Dropped, the oldest first, because the buffer was full.
     pub overflowed: u64,
+    /// Times the sender restarted (its sequence went back, its send time forward).
+    pub sender_restarts: u64,
     /// The playout delay at the end, ms.
     pub delay_ms_final: f64,
     /// Its largest value, ms.
@@ -144,13 +161,16 @@ pub struct PlayoutStats {
 pub struct Playout<T: Copy> {
     settings: PlayoutSettings,
     waiting: Vec<Waiting<T>>,
-    floor: StalenessFilter,
     hist: [[u32; BINS]; 2],
     counts: [u32; 2],
     window_start_ns: Option<u64>,
     delay_ns: f64,
     last_tick_ns: Option<u64>,
     last_released_seq: Option<u64>,
+    /// The newest value taken so far by send time: (seq, sent_ns).
+    newest: Option<(u64, u64)>,
+    /// Values sent before this (the previous sender's, after a restart) are dropped.
+    epoch_sent_ns: u64,
     engage_ns: f64,
     stats: PlayoutStats,
     /// Arrival to release of each value released, ns: the latency the buffer adds.
@@ -165,13 +185,14 @@ impl<T: Copy> Playout<T> {
         Self {
             settings,
             waiting: Vec::with_capacity(CAPACITY),
-            floor: StalenessFilter::new(Duration::from_secs(3600), Duration::from_secs(1)),
             hist: [[0; BINS]; 2],
             counts: [0; 2],
             window_start_ns: None,
             delay_ns: 0.0,
             last_tick_ns: None,
             last_released_seq: None,
+            newest: None,
+            epoch_sent_ns: 0,
             engage_ns: 2.0 * period_ns as f64,
             stats: PlayoutStats::default(),
             held: LatencyHistogram::new(),
@@ -205,12 +226,29 @@ impl<T: Copy> Playout<T> {
         self.waiting.is_empty()
     }
 
-    /// Takes a value that arrived at `arrival_ns` (this station's monotonic clock), sent at
-    /// `sent_ns` (the sender's clock) with sequence number `seq`.
-    pub fn push(&mut self, value: T, seq: u64, sent_ns: u64, arrival_ns: u64) {
-        let excess = self.floor.excess_ns(arrival_ns, sent_ns).max(0) as u64;
+    /// Takes a value with sequence number `seq`, sent at `sent_ns` (the sender's clock), that
+    /// arrived at `arrival_ns` (this station's monotonic clock), `excess_ns` later than the
+    /// fastest recent delivery (the gate's measure, see the module's doc).
+    pub fn push(&mut self, value: T, stamp: Stamp, arrival_ns: u64) {
+        let Stamp {
+            seq,
+            sent_ns,
+            excess_ns: excess,
+        } = stamp;
         self.note_excess(arrival_ns, excess);
-        if self.last_released_seq.is_some_and(|last| seq <= last) {
+        match self.newest {
+            Some((s, t)) if seq < s && sent_ns > t => {
+                // A restarted sender: its values are the only current ones.
+                self.stats.sender_restarts += 1;
+                self.waiting.clear();
+                self.last_released_seq = None;
+                self.newest = Some((seq, sent_ns));
+                self.epoch_sent_ns = sent_ns;
+            }
+            Some((_, t)) if sent_ns <= t => {}
+            _ => self.newest = Some((seq, sent_ns)),
+        }
+        if self.last_released_seq.is_some_and(|last| seq <= last) || sent_ns < self.epoch_sent_ns {
             self.stats.dropped_reordered += 1;
             return;
         }
@@ -329,7 +367,10 @@ impl<T: Copy> Playout<T> {
 
 #[cfg(test)]
 mod tests {
+    use std::time::Duration;
+
     use super::*;
+    use crate::gate::StalenessFilter;
 
     const MS: u64 = 1_000_000;
 
@@ -350,6 +391,7 @@ mod tests {
         delay_ms: impl Fn(u64) -> f64,
     ) -> (Vec<(u64, u64)>, Playout<u64>) {
         let mut p = Playout::new(settings, MS);
+        let mut gate = gate();
         let n = secs * 1000;
         let mut arrivals: Vec<(u64, u64)> = (0..n)
             .map(|k| (k * MS + (delay_ms(k) * 1e6) as u64, k))
@@ -361,7 +403,8 @@ mod tests {
             let now = tick * MS;
             while next < arrivals.len() && arrivals[next].0 <= now {
                 let (at, k) = arrivals[next];
-                p.push(k, k, 5_000 * MS + k * MS, at);
+                let sent = 5_000 * MS + k * MS;
+                p.push(k, st(k, sent, excess(&mut gate, sent, at)), at);
                 next += 1;
             }
             if let Some(r) = p.tick(now, cap_ms * MS) {
@@ -369,6 +412,23 @@ mod tests {
             }
         }
         (out, p)
+    }
+
+    fn st(seq: u64, sent_ns: u64, excess_ns: u64) -> Stamp {
+        Stamp {
+            seq,
+            sent_ns,
+            excess_ns,
+        }
+    }
+
+    /// The slave's receive gate, as far as the delivery excess goes.
+    fn gate() -> StalenessFilter {
+        StalenessFilter::new(Duration::from_secs(3600), Duration::from_secs(1))
+    }
+
+    fn excess(gate: &mut StalenessFilter, sent_ns: u64, arrival_ns: u64) -> u64 {
+        gate.excess_ns(arrival_ns, sent_ns).max(0) as u64
     }
 
     /// A deterministic pseudo-random jitter in [0, 1).
@@ -416,6 +476,35 @@ mod tests {
     }
 
     #[test]
+    fn a_step_of_the_delay_the_gate_took_adds_no_playout() {
+        // 2 ms, then 152 ms from 5 s on: the slave's gate rejects the first 150 ms of the new
+        // delay as stale, then takes it as the new normal; from then on the excess it hands on
+        // is small again, and so is the playout delay (a second estimate of its own would see
+        // 150 ms of excess for seconds and climb to the cap).
+        let mut gate = StalenessFilter::new(Duration::from_millis(50), Duration::from_secs(1))
+            .rebaselining_after(Duration::from_millis(150));
+        let mut p = Playout::new(PlayoutSettings::default(), MS);
+        let (mut released, mut rejected) = (0u32, 0u32);
+        for k in 0..10_000u64 {
+            let delay = if k < 5_000 { 2 } else { 152 };
+            let (sent, at) = (7_000 * MS + k * MS, k * MS + delay * MS);
+            let e = gate.excess_ns(at, sent);
+            if e > 50 * MS as i128 {
+                rejected += 1;
+            } else {
+                p.push(k, st(k, sent, e.max(0) as u64), at);
+            }
+            if p.tick(at, 16 * MS).is_some() {
+                released += 1;
+            }
+        }
+        assert_eq!(gate.rebaselines(), 1);
+        assert!((140..=170).contains(&rejected), "{rejected} rejected");
+        assert!(released > 9_700, "{released} released");
+        assert!(p.stats().delay_ms_max < 1.0, "{:?}", p.stats());
+    }
+
+    #[test]
     fn the_delay_respects_the_cap_and_the_maximum() {
         let (_, p) = run(6, 10, |k| 2.0 + 30.0 * noise(k));
         assert!(p.delay_s() * 1e3 <= 10.0 + 1e-9);
@@ -427,18 +516,41 @@ mod tests {
     #[test]
     fn reordered_and_duplicate_values_never_go_back() {
         let mut p = Playout::new(PlayoutSettings::default(), MS);
-        p.push(1, 1, 0, 10 * MS);
-        p.push(3, 3, 2 * MS, 12 * MS);
+        p.push(1, st(1, 0, 0), 10 * MS);
+        p.push(3, st(3, 2 * MS, 0), 12 * MS);
         assert_eq!(
             p.tick(12 * MS, 0).map(|r| (r.seq, r.superseded)),
             Some((3, 1))
         );
-        p.push(2, 2, MS, 13 * MS); // older than one applied
-        p.push(4, 4, 3 * MS, 13 * MS);
-        p.push(4, 4, 3 * MS, 13 * MS); // duplicate
+        p.push(2, st(2, MS, 2 * MS), 13 * MS); // older than one applied
+        p.push(4, st(4, 3 * MS, 0), 13 * MS);
+        p.push(4, st(4, 3 * MS, 0), 13 * MS); // duplicate
         assert_eq!(p.tick(13 * MS, 0).map(|r| r.seq), Some(4));
         assert_eq!(p.stats().dropped_reordered, 2);
         assert!(p.tick(14 * MS, 0).is_none());
+    }
+
+    #[test]
+    fn a_restarted_sender_is_followed_at_once() {
+        // The first sender counts to 5000 and dies; a new one starts from 0, later in time.
+        let mut p = Playout::new(PlayoutSettings::default(), MS);
+        for k in 0..5_000u64 {
+            p.push(k, st(k, k * MS, 0), k * MS + MS);
+            assert_eq!(p.tick(k * MS + MS, 16 * MS).map(|r| r.seq), Some(k));
+        }
+        let t0 = 7_000 * MS;
+        for k in 0..100u64 {
+            p.push(10_000 + k, st(k, t0 + k * MS, 0), t0 + k * MS + MS);
+            let r = p.tick(t0 + k * MS + MS, 16 * MS);
+            assert_eq!(r.map(|r| r.value), Some(10_000 + k), "new sender's {k}");
+        }
+        assert_eq!(p.stats().sender_restarts, 1);
+        assert_eq!(p.stats().dropped_reordered, 0);
+        // An old value delivered late (reordered) is still dropped.
+        p.push(4_999, st(4_999, 4_999 * MS, 0), t0 + 200 * MS);
+        assert!(p.tick(t0 + 200 * MS, 16 * MS).is_none());
+        assert_eq!(p.stats().dropped_reordered, 1);
+        assert_eq!(p.stats().sender_restarts, 1);
     }
 
     #[test]
@@ -447,7 +559,7 @@ mod tests {
         // Force a large delay by hand and fill the buffer.
         p.delay_ns = 400.0 * MS as f64;
         for k in 0..(CAPACITY as u64 + 5) {
-            p.push(k, k, k * MS, k * MS);
+            p.push(k, st(k, k * MS, 0), k * MS);
         }
         assert_eq!(p.len(), CAPACITY);
         assert_eq!(p.stats().overflowed, 5);
