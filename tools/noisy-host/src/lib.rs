@@ -187,6 +187,27 @@ pub fn send_termination(pid: u32, t: Termination) -> io::Result<()> {
     sys::send_signal(pid, t.number())
 }
 
+/// A signal that stops, resumes or kills a process (what a fault lab does to a station).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProcessSignal {
+    /// SIGSTOP.
+    Stop,
+    /// SIGCONT.
+    Continue,
+    /// SIGKILL.
+    Kill,
+}
+
+/// Sends `s` to the one process `pid` (never a group: 0 and negative pids are refused).
+pub fn send_process_signal(pid: u32, s: ProcessSignal) -> io::Result<()> {
+    let n = match s {
+        ProcessSignal::Stop => libc::SIGSTOP,
+        ProcessSignal::Continue => libc::SIGCONT,
+        ProcessSignal::Kill => libc::SIGKILL,
+    };
+    sys::send_signal(pid, n)
+}
+
 /// Name of signal `n` for messages (`SIGKILL`, ...), or `signal n`.
 #[must_use]
 pub fn signal_name(n: i32) -> String {

@@ -1,0 +1,312 @@
+//! What the lab reads of the stations' MCAP recordings: the slave's cycles, arrivals and
+//! transitions, the master's setpoints and cycles. A recording cut short (its station was
+//! killed) is read up to its last complete record.
+//!
+//! Times are UNIX ns on the one host the lab runs on. A cycle's or a transition's own `t_s`
+//! (the station's clock since its start) is put on that axis by the station's offset, the
+//! smallest `log_time - t_s` of its cycle records (the recorder feeder stamps a record when
+//! it takes it, never before its cycle ran).
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Deserialize;
+
+/// One recorded slave cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct SlaveCycle {
+    /// When, UNIX ns.
+    pub unix_ns: u64,
+    /// Its state.
+    pub state: State,
+    /// End effector, m.
+    pub ee: [f64; 2],
+    /// HOLD budget in force, ms.
+    pub budget_ms: f64,
+}
+
+/// A setpoint the slave accepted.
+#[derive(Debug, Clone, Copy)]
+pub struct Arrival {
+    /// Arrival, UNIX ns.
+    pub unix_ns: u64,
+    /// Sequence number.
+    pub seq: u64,
+    /// Sent, UNIX ns (the master's clock: the same host).
+    pub sent_ns: u64,
+}
+
+/// A state-machine transition.
+#[derive(Debug, Clone, Copy)]
+pub struct Change {
+    /// When, UNIX ns.
+    pub unix_ns: u64,
+    /// The state entered.
+    pub to: State,
+}
+
+/// A station's state, as recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// Before anything (`init`).
+    Init,
+    /// Moving to the command.
+    Aligning,
+    /// Following.
+    Enabled,
+    /// Holding still (link lost or stale).
+    Hold,
+    /// A fault.
+    Fault,
+    /// No station running (killed, not yet restarted): the lab's own mark.
+    Off,
+    /// Anything else the station reports.
+    Other,
+}
+
+impl State {
+    fn parse(s: &str) -> Self {
+        match s {
+            "init" => Self::Init,
+            "aligning" => Self::Aligning,
+            "enabled" => Self::Enabled,
+            "hold" => Self::Hold,
+            "fault" => Self::Fault,
+            _ => Self::Other,
+        }
+    }
+
+    /// Lower-case name.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Init => "init",
+            Self::Aligning => "aligning",
+            Self::Enabled => "enabled",
+            Self::Hold => "hold",
+            Self::Fault => "fault",
+            Self::Off => "off",
+            Self::Other => "other",
+        }
+    }
+}
+
+/// A slave station's recording.
+#[derive(Debug, Clone, Default)]
+pub struct SlaveRecording {
+    /// Recorded cycles, in time order.
+    pub cycles: Vec<SlaveCycle>,
+    /// Accepted setpoints, in arrival order.
+    pub arrivals: Vec<Arrival>,
+    /// Transitions, in time order.
+    pub changes: Vec<Change>,
+    /// Setpoints rejected as stale (arrival, UNIX ns).
+    pub stale_rejected: Vec<u64>,
+    /// Setpoints rejected for another reason.
+    pub other_rejected: u64,
+    /// Whether the file was complete (its station was not killed).
+    pub complete: bool,
+}
+
+/// A setpoint the master sent.
+#[derive(Debug, Clone, Copy)]
+pub struct Sent {
+    /// Sent, UNIX ns.
+    pub sent_ns: u64,
+    /// Sequence number.
+    pub seq: u64,
+    /// Commanded position (task frame), m.
+    pub position: [f64; 2],
+}
+
+/// One recorded master cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct MasterCycle {
+    /// When, UNIX ns.
+    pub unix_ns: u64,
+    /// Its state.
+    pub state: State,
+    /// End effector (master frame), m.
+    pub ee: [f64; 2],
+    /// The operator's force on the handle, N.
+    pub f_h: [f64; 2],
+}
+
+/// A master station's recording.
+#[derive(Debug, Clone, Default)]
+pub struct MasterRecording {
+    /// Setpoints sent, in order.
+    pub sent: Vec<Sent>,
+    /// Recorded cycles, in time order.
+    pub cycles: Vec<MasterCycle>,
+    /// Transitions, in time order.
+    pub changes: Vec<Change>,
+}
+
+#[derive(Deserialize)]
+struct SlaveInternal {
+    t_s: f64,
+    state: String,
+    ee_m: [f64; 2],
+    budget_ms: f64,
+}
+
+#[derive(Deserialize)]
+struct SetpointRx {
+    seq: u64,
+    sent_ns: u64,
+}
+
+#[derive(Deserialize)]
+struct TransitionRec {
+    t_s: f64,
+    to: String,
+}
+
+#[derive(Deserialize)]
+struct RejectedRec {
+    reason: String,
+}
+
+#[derive(Deserialize)]
+struct SetpointTx {
+    seq: u64,
+    sent_ns: u64,
+    position_m: [f64; 2],
+}
+
+#[derive(Deserialize)]
+struct MasterInternal {
+    t_s: f64,
+    state: String,
+    ee_m: [f64; 2],
+    f_h_n: [f64; 2],
+}
+
+/// Calls `each(topic, log_time_ns, data)` for every message of the recording at `path` up to
+/// its last complete record; returns whether the file was complete.
+fn messages(path: &Path, mut each: impl FnMut(&str, u64, &[u8]) -> Result<()>) -> Result<bool> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let stream = match mcap::MessageStream::new(&bytes) {
+        Ok(s) => s,
+        // Killed before the header was flushed: nothing recorded.
+        Err(_) => return Ok(false),
+    };
+    for m in stream {
+        match m {
+            Ok(m) => each(&m.channel.topic, m.log_time, &m.data)
+                .with_context(|| format!("{} in {}", m.channel.topic, path.display()))?,
+            Err(_) => return Ok(false),
+        }
+    }
+    Ok(true)
+}
+
+/// The offset that puts a station's `t_s` on the UNIX axis: the smallest `log - t_s`.
+fn offset_ns(pairs: &[(u64, f64)]) -> i128 {
+    pairs
+        .iter()
+        .map(|&(log, t)| i128::from(log) - (t * 1e9) as i128)
+        .min()
+        .unwrap_or(0)
+}
+
+fn on_axis(offset: i128, t_s: f64) -> u64 {
+    u64::try_from(offset + (t_s * 1e9) as i128).unwrap_or(0)
+}
+
+fn changes(offset: i128, transitions: Vec<TransitionRec>) -> Vec<Change> {
+    let mut out: Vec<Change> = transitions
+        .into_iter()
+        .map(|t| Change {
+            unix_ns: on_axis(offset, t.t_s),
+            to: State::parse(&t.to),
+        })
+        .collect();
+    out.sort_by_key(|c| c.unix_ns);
+    out
+}
+
+/// Reads a slave's recording.
+pub fn read_slave(path: &Path) -> Result<SlaveRecording> {
+    let mut internal: Vec<(u64, SlaveInternal)> = Vec::new();
+    let mut transitions: Vec<TransitionRec> = Vec::new();
+    let mut rec = SlaveRecording::default();
+    rec.complete = messages(path, |topic, log, data| {
+        match topic {
+            "/slave/internal" => internal.push((log, serde_json::from_slice(data)?)),
+            "/slave/setpoint_rx" => {
+                let s: SetpointRx = serde_json::from_slice(data)?;
+                rec.arrivals.push(Arrival {
+                    unix_ns: log,
+                    seq: s.seq,
+                    sent_ns: s.sent_ns,
+                });
+            }
+            "/slave/transitions" => transitions.push(serde_json::from_slice(data)?),
+            "/slave/rejected" => {
+                let r: RejectedRec = serde_json::from_slice(data)?;
+                if r.reason == "stale" {
+                    rec.stale_rejected.push(log);
+                } else {
+                    rec.other_rejected += 1;
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    })?;
+    let pairs: Vec<(u64, f64)> = internal.iter().map(|(l, i)| (*l, i.t_s)).collect();
+    let offset = offset_ns(&pairs);
+    rec.cycles = internal
+        .into_iter()
+        .map(|(_, i)| SlaveCycle {
+            unix_ns: on_axis(offset, i.t_s),
+            state: State::parse(&i.state),
+            ee: i.ee_m,
+            budget_ms: i.budget_ms,
+        })
+        .collect();
+    rec.cycles.sort_by_key(|c| c.unix_ns);
+    rec.changes = changes(offset, transitions);
+    rec.arrivals.sort_by_key(|a| a.unix_ns);
+    Ok(rec)
+}
+
+/// Reads a master's recording.
+pub fn read_master(path: &Path) -> Result<MasterRecording> {
+    let mut internal: Vec<(u64, MasterInternal)> = Vec::new();
+    let mut transitions: Vec<TransitionRec> = Vec::new();
+    let mut rec = MasterRecording::default();
+    messages(path, |topic, log, data| {
+        match topic {
+            "/master/internal" => internal.push((log, serde_json::from_slice(data)?)),
+            "/master/transitions" => transitions.push(serde_json::from_slice(data)?),
+            "/master/setpoint_tx" => {
+                let s: SetpointTx = serde_json::from_slice(data)?;
+                rec.sent.push(Sent {
+                    sent_ns: s.sent_ns,
+                    seq: s.seq,
+                    position: s.position_m,
+                });
+            }
+            _ => {}
+        }
+        Ok(())
+    })?;
+    let pairs: Vec<(u64, f64)> = internal.iter().map(|(l, i)| (*l, i.t_s)).collect();
+    let offset = offset_ns(&pairs);
+    rec.cycles = internal
+        .into_iter()
+        .map(|(_, i)| MasterCycle {
+            unix_ns: on_axis(offset, i.t_s),
+            state: State::parse(&i.state),
+            ee: i.ee_m,
+            f_h: i.f_h_n,
+        })
+        .collect();
+    rec.cycles.sort_by_key(|c| c.unix_ns);
+    rec.changes = changes(offset, transitions);
+    rec.sent.sort_by_key(|s| s.sent_ns);
+    Ok(rec)
+}
