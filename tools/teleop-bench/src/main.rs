@@ -107,6 +107,11 @@ struct RunArgs {
     /// configs the bench writes); 0 = park, the stations' default.
     #[arg(long, default_value_t = 0)]
     publisher_spin_us: u32,
+    /// The slave's playout buffer at most this long, ms (`[playout] max_ms`; 0 turns it off,
+    /// as before the buffer existed). Default: the shipped 40 ms, which on a noisy host
+    /// engages on the host's own jitter and adds its delay to the round trip on purpose.
+    #[arg(long, value_name = "MS")]
+    playout_max_ms: Option<f64>,
     /// Station configurations measured side by side in every run, comma-separated:
     /// `default` (no real-time settings: control and publisher threads unpinned), `pinned`
     /// (each station's control thread pinned to its own CPU, `[rt] cpus`, its publisher thread
@@ -588,7 +593,10 @@ fn station_cpus() -> (usize, usize) {
 
 fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationData> {
     let port = free_port()?;
-    let (slave_toml, master_toml) = variant.configs(a.publisher_spin_us);
+    let (mut slave_toml, master_toml) = variant.configs(a.publisher_spin_us);
+    if let Some(ms) = a.playout_max_ms {
+        slave_toml.push_str(&format!("\n[playout]\nmax_ms = {ms:?}\n"));
+    }
     let master_cfg = write_file(dir, "master.toml", &master_toml)?;
     // ~0.3-1 s of alignment before ENABLED, then `duration` s.
     let master_s = a.duration + 1.5;
@@ -1052,7 +1060,8 @@ fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) 
     md.push_str(&format!(
         "teleop-bench: {runs} run(s), {} s per phase at {} Hz; payloads {sp} B setpoint / {st} B \
          slave state; {} cores; stations' publisher spin_us = {}; pinned variants: master on \
-         CPU {master_cpu}, slave on CPU {slave_cpu}; zenoh transport: {}; zenoh config changes: {}\n\n",
+         CPU {master_cpu}, slave on CPU {slave_cpu}; zenoh transport: {}; zenoh config changes: {}; \
+         slave playout max_ms: {}\n\n",
         a.duration,
         a.rate_hz,
         std::thread::available_parallelism().map_or(0, usize::from),
@@ -1062,7 +1071,9 @@ fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) 
             "none".to_owned()
         } else {
             a.cfg.join(", ")
-        }
+        },
+        a.playout_max_ms
+            .map_or_else(|| "default".to_owned(), |ms| ms.to_string())
     ));
     if by_variant.len() > 1 {
         md.push_str("Side by side (medians over the runs; every variant against the same bare runs):\n\n| metric |");
@@ -1214,6 +1225,7 @@ fn run(a: &RunArgs) -> Result<()> {
             "rate_hz": a.rate_hz,
             "warmup_s": a.warmup,
             "publisher_spin_us": a.publisher_spin_us,
+            "playout_max_ms": a.playout_max_ms,
             "pinned_cpus": {"master": master_cpu, "slave": slave_cpu},
             "zenoh_transport": a.transport.as_str(),
             "zenoh_cfg": a.cfg,
