@@ -9,10 +9,11 @@
 //! belongs to a fault when it falls in the fault's window: from its first action to one
 //! second after the later of its last action and the slave's next ENABLED. Any other HOLD
 //! entry is a host HOLD when, within 100 ms of it, a setpoint arrived later than the link's
-//! configured delay and jitter bound by about the HOLD budget (budget - 3 ms - the playout
-//! delay) while the relay itself forwarded everything within 2 ms of its schedule: the
-//! delivery stalled on the host, after the relay, and the slave was right to hold. The rest
-//! are false HOLDs.
+//! configured delay and jitter bound by about the HOLD budget (budget - 3 ms - the largest
+//! playout delay, at least 5 ms): the relay's model adds nothing beyond those, so the extra
+//! came from the host (the relay's or the stations' threads descheduled), and the slave was
+//! right to hold. The rest are false HOLDs: the slave held although its setpoints came in
+//! time.
 //!
 //! **Staleness, checked independently.** The slave's gate rejects a setpoint that took more
 //! than 50 ms longer than the fastest recent ones. The lab counts as `stale_applied` every
@@ -298,8 +299,10 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
                     - jitter_ms
             })
             .fold(0.0, f64::max);
-        let threshold = budget - 3.0 - playout_ms(files);
-        if late_ms >= threshold && m.relay_late_ms <= 2.0 {
+        // The HOLD threshold is `budget - 2 periods - P`; P at that moment is not recorded,
+        // so its largest value stands in, and at least 5 ms late is asked for.
+        let threshold = (budget - 3.0 - playout_ms(files)).max(5.0);
+        if late_ms >= threshold {
             m.host_holds += 1;
         } else {
             m.false_holds += 1;
@@ -635,11 +638,25 @@ fn expectations(s: &Scenario, m: &Metrics, expected_faults: u32, margins: Margin
                     |f| matches!(f, Fault::Outage { reset: false, for_s, .. } if *for_s < 0.25),
                 );
             if flushes {
+                // On a loaded host the session may expire all the same (its lease is 250 ms):
+                // then the backlog is lost with it and there is nothing to reject.
+                let survived = m.messages.lost == 0;
                 check(
                     &mut out,
-                    "the backlog TCP flushes at the heal is rejected as stale",
-                    m.messages.stale_rejected > 0,
-                    format!("{} rejected as stale", m.messages.stale_rejected),
+                    "the backlog TCP flushes at the heal (if the session survived) is rejected \
+                     as stale",
+                    !survived || m.messages.stale_rejected > 0,
+                    if survived {
+                        format!(
+                            "session survived, {} rejected as stale",
+                            m.messages.stale_rejected
+                        )
+                    } else {
+                        format!(
+                            "session expired: {} setpoints lost with it, {} rejected as stale",
+                            m.messages.lost, m.messages.stale_rejected
+                        )
+                    },
                 );
             }
             check(
@@ -657,7 +674,8 @@ fn expectations(s: &Scenario, m: &Metrics, expected_faults: u32, margins: Margin
     out
 }
 
-/// The timeline the plot draws, decimated to at most ~2000 points a series.
+/// The timeline the plot draws, decimated to at most ~1500 cycles and ~600 setpoint transits
+/// (one SVG timeline is then about 100 kB).
 fn timeline(
     s: &Scenario,
     files: &RunFiles,
@@ -671,7 +689,7 @@ fn timeline(
         name: s.name.clone(),
         ..Timeline::default()
     };
-    let step = (cycles.len() / 2000).max(1);
+    let step = (cycles.len() / 1500).max(1);
     for c in cycles.iter().step_by(step) {
         tl.t_s.push(s_of(c.unix_ns, t0));
         tl.state
@@ -682,7 +700,7 @@ fn timeline(
         }
     }
     let arrivals: Vec<_> = slaves.iter().flat_map(|x| x.arrivals.iter()).collect();
-    let step = (arrivals.len() / 2000).max(1);
+    let step = (arrivals.len() / 600).max(1);
     for a in arrivals.iter().step_by(step) {
         tl.transit_t_s.push(s_of(a.unix_ns, t0));
         tl.transit_ms

@@ -215,16 +215,46 @@ fn on_axis(offset: i128, t_s: f64) -> u64 {
     u64::try_from(offset + (t_s * 1e9) as i128).unwrap_or(0)
 }
 
-fn changes(offset: i128, transitions: Vec<TransitionRec>) -> Vec<Change> {
-    let mut out: Vec<Change> = transitions
+/// A recorded cycle: its station-clock time.
+trait Cycle {
+    fn t_s(&self) -> f64;
+}
+
+impl Cycle for SlaveInternal {
+    fn t_s(&self) -> f64 {
+        self.t_s
+    }
+}
+
+impl Cycle for MasterInternal {
+    fn t_s(&self) -> f64 {
+        self.t_s
+    }
+}
+
+/// A station's cycles (as `make(unix_ns, record)` makes them) and transitions on the UNIX
+/// axis, each in time order.
+fn place<I: Cycle, C>(
+    mut internal: Vec<(u64, I)>,
+    transitions: Vec<TransitionRec>,
+    make: impl Fn(u64, I) -> C,
+) -> (Vec<C>, Vec<Change>) {
+    let pairs: Vec<(u64, f64)> = internal.iter().map(|(l, i)| (*l, i.t_s())).collect();
+    let offset = offset_ns(&pairs);
+    internal.sort_by(|a, b| a.1.t_s().total_cmp(&b.1.t_s()));
+    let cycles = internal
+        .into_iter()
+        .map(|(_, i)| make(on_axis(offset, i.t_s()), i))
+        .collect();
+    let mut changes: Vec<Change> = transitions
         .into_iter()
         .map(|t| Change {
             unix_ns: on_axis(offset, t.t_s),
             to: State::parse(&t.to),
         })
         .collect();
-    out.sort_by_key(|c| c.unix_ns);
-    out
+    changes.sort_by_key(|c| c.unix_ns);
+    (cycles, changes)
 }
 
 /// Reads a slave's recording.
@@ -256,19 +286,12 @@ pub fn read_slave(path: &Path) -> Result<SlaveRecording> {
         }
         Ok(())
     })?;
-    let pairs: Vec<(u64, f64)> = internal.iter().map(|(l, i)| (*l, i.t_s)).collect();
-    let offset = offset_ns(&pairs);
-    rec.cycles = internal
-        .into_iter()
-        .map(|(_, i)| SlaveCycle {
-            unix_ns: on_axis(offset, i.t_s),
-            state: State::parse(&i.state),
-            ee: i.ee_m,
-            budget_ms: i.budget_ms,
-        })
-        .collect();
-    rec.cycles.sort_by_key(|c| c.unix_ns);
-    rec.changes = changes(offset, transitions);
+    (rec.cycles, rec.changes) = place(internal, transitions, |unix_ns, i| SlaveCycle {
+        unix_ns,
+        state: State::parse(&i.state),
+        ee: i.ee_m,
+        budget_ms: i.budget_ms,
+    });
     rec.arrivals.sort_by_key(|a| a.unix_ns);
     Ok(rec)
 }
@@ -294,19 +317,12 @@ pub fn read_master(path: &Path) -> Result<MasterRecording> {
         }
         Ok(())
     })?;
-    let pairs: Vec<(u64, f64)> = internal.iter().map(|(l, i)| (*l, i.t_s)).collect();
-    let offset = offset_ns(&pairs);
-    rec.cycles = internal
-        .into_iter()
-        .map(|(_, i)| MasterCycle {
-            unix_ns: on_axis(offset, i.t_s),
-            state: State::parse(&i.state),
-            ee: i.ee_m,
-            f_h: i.f_h_n,
-        })
-        .collect();
-    rec.cycles.sort_by_key(|c| c.unix_ns);
-    rec.changes = changes(offset, transitions);
+    (rec.cycles, rec.changes) = place(internal, transitions, |unix_ns, i| MasterCycle {
+        unix_ns,
+        state: State::parse(&i.state),
+        ee: i.ee_m,
+        f_h: i.f_h_n,
+    });
     rec.sent.sort_by_key(|s| s.sent_ns);
     Ok(rec)
 }

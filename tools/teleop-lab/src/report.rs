@@ -153,9 +153,9 @@ pub struct Metrics {
     /// that no late delivery explains: the stations held although the setpoints came in time.
     pub false_holds: u32,
     /// HOLD entries outside the faults' windows around which a setpoint arrived later than
-    /// the HOLD budget allows, although the relay forwarded everything in time: the host
-    /// (the stations' zenoh threads, the kernel) stalled the delivery, and the slave rightly
-    /// held. Counted apart from [`Self::false_holds`].
+    /// the link's configured delay and jitter bound by about the HOLD budget: the host (the
+    /// relay's or the stations' threads descheduled) stalled the delivery, and the slave
+    /// rightly held. Counted apart from [`Self::false_holds`].
     pub host_holds: u32,
     /// How much later than the configured delay (and jitter bound) the relay itself
     /// forwarded a batch toward the slave at worst, ms (its summary).
@@ -208,7 +208,7 @@ pub struct Timeline {
     pub tracking_t_s: Vec<f64>,
     /// See [`Self::tracking_t_s`].
     pub tracking_error_m: Vec<f64>,
-    /// Each accepted setpoint's time on the way (at its arrival, s; ms), decimated.
+    /// Accepted setpoints' time on the way (at their arrival, s; ms), decimated.
     pub transit_t_s: Vec<f64>,
     /// See [`Self::transit_t_s`].
     pub transit_ms: Vec<f64>,
