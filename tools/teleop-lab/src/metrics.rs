@@ -695,22 +695,20 @@ fn timeline(
         tl.state
             .push(state_at(changes, c.unix_ns).as_str().to_owned());
         if let Some(cmd) = command_at(s, sent, t0, c.unix_ns) {
-            tl.tracking_t_s.push(s_of(c.unix_ns, t0));
-            tl.tracking_error_m.push(dist(c.ee, cmd));
+            tl.tracking_error_m
+                .push((s_of(c.unix_ns, t0), dist(c.ee, cmd)));
         }
     }
     let arrivals: Vec<_> = slaves.iter().flat_map(|x| x.arrivals.iter()).collect();
     let step = (arrivals.len() / 600).max(1);
     for a in arrivals.iter().step_by(step) {
-        tl.transit_t_s.push(s_of(a.unix_ns, t0));
-        tl.transit_ms
-            .push(a.unix_ns.saturating_sub(a.sent_ns) as f64 * 1e-6);
+        let transit_ms = a.unix_ns.saturating_sub(a.sent_ns) as f64 * 1e-6;
+        tl.transit_ms.push((s_of(a.unix_ns, t0), transit_ms));
     }
     let last = tl.t_s.last().copied().unwrap_or(s.duration_s);
     let mut t = 0.0;
     while t <= last {
-        tl.configured_t_s.push(t);
-        tl.configured_delay_ms.push(s.delay_ms_at(t));
+        tl.configured_delay_ms.push((t, s.delay_ms_at(t)));
         t += 0.05;
     }
     for a in &files.applied {

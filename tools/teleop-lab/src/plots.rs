@@ -567,9 +567,9 @@ fn draw_xy_series<'a, 'b: 'a, X: Ranged<ValueType = f64>>(
 /// Whether a timeline has anything to draw.
 fn timeline_has_data(tl: &Timeline) -> bool {
     !(tl.t_s.is_empty()
-        && tl.tracking_t_s.is_empty()
-        && tl.transit_t_s.is_empty()
-        && tl.configured_t_s.is_empty()
+        && tl.tracking_error_m.is_empty()
+        && tl.transit_ms.is_empty()
+        && tl.configured_delay_ms.is_empty()
         && tl.faults.is_empty())
 }
 
@@ -684,10 +684,17 @@ fn draw_timeline(file: &Path, tl: &Timeline) -> Result<()> {
     let (t_lo, t_hi) = min_max(
         tl.t_s
             .iter()
-            .chain(&tl.tracking_t_s)
-            .chain(&tl.transit_t_s)
-            .chain(&tl.configured_t_s)
             .copied()
+            .chain(
+                [
+                    &tl.tracking_error_m,
+                    &tl.transit_ms,
+                    &tl.configured_delay_ms,
+                ]
+                .into_iter()
+                .flatten()
+                .map(|p| p.0),
+            )
             .chain(tl.faults.iter().flat_map(|f| [f.0, f.1])),
     );
     let x = if t_lo <= t_hi {
@@ -711,11 +718,10 @@ fn draw_timeline(file: &Path, tl: &Timeline) -> Result<()> {
     let (band, legend) = rest.split_vertically(rest.dim_in_pixel().1.saturating_sub(26));
 
     // Tracking error.
-    let n = tl.tracking_t_s.len().min(tl.tracking_error_m.len());
-    let tracking: Vec<(f64, f64)> = tl.tracking_t_s[..n]
+    let tracking: Vec<(f64, f64)> = tl
+        .tracking_error_m
         .iter()
-        .zip(&tl.tracking_error_m[..n])
-        .map(|(t, e)| (*t, e * 1e3))
+        .map(|&(t, e)| (t, e * 1e3))
         .collect();
     let y = y_axis(tracking.iter().map(|p| p.1), 0.25);
     let mut chart = time_panel(&top, x.clone(), y.clone(), 28, file)?;
@@ -738,19 +744,8 @@ fn draw_timeline(file: &Path, tl: &Timeline) -> Result<()> {
     draw_legend(&mut chart, SeriesLabelPosition::UpperRight, file)?;
 
     // Delay, configured and measured.
-    let n = tl.configured_t_s.len().min(tl.configured_delay_ms.len());
-    let configured: Vec<(f64, f64)> = tl.configured_t_s[..n]
-        .iter()
-        .copied()
-        .zip(tl.configured_delay_ms[..n].iter().copied())
-        .collect();
-    let n = tl.transit_t_s.len().min(tl.transit_ms.len());
-    let transit: Vec<(f64, f64)> = tl.transit_t_s[..n]
-        .iter()
-        .copied()
-        .zip(tl.transit_ms[..n].iter().copied())
-        .collect();
-    let y = y_axis(configured.iter().chain(&transit).map(|p| p.1), 0.3);
+    let (configured, transit) = (&tl.configured_delay_ms, &tl.transit_ms);
+    let y = y_axis(configured.iter().chain(transit.iter()).map(|p| p.1), 0.3);
     let mut chart = time_panel(&mid, x.clone(), y.clone(), 28, file)?;
     chart
         .configure_mesh()
@@ -771,7 +766,7 @@ fn draw_timeline(file: &Path, tl: &Timeline) -> Result<()> {
     if !configured.is_empty() {
         let style = BLUE.stroke_width(2);
         chart
-            .draw_series(LineSeries::new(configured, style))
+            .draw_series(LineSeries::new(configured.iter().copied(), style))
             .map_err(err(file))?
             .label("configured one-way delay")
             .legend(line_mark(style));
@@ -953,15 +948,15 @@ mod tests {
             .collect();
         Timeline {
             name: name.to_owned(),
-            tracking_t_s: t_s[20..].to_vec(),
             tracking_error_m: t_s[20..]
                 .iter()
-                .map(|t| 1e-3 * (t * 3.0).sin().abs())
+                .map(|&t| (t, 1e-3 * (t * 3.0).sin().abs()))
                 .collect(),
-            transit_t_s: t_s.clone(),
-            transit_ms: t_s.iter().map(|t| 100.0 + 5.0 * (t * 7.0).cos()).collect(),
-            configured_t_s: t_s.clone(),
-            configured_delay_ms: vec![100.0; t_s.len()],
+            transit_ms: t_s
+                .iter()
+                .map(|&t| (t, 100.0 + 5.0 * (t * 7.0).cos()))
+                .collect(),
+            configured_delay_ms: t_s.iter().map(|&t| (t, 100.0)).collect(),
             faults: vec![
                 (5.0, 6.0, "reset 1 s".to_owned()),
                 (8.0, 8.0, "x | y".to_owned()),

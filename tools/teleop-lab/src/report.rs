@@ -203,19 +203,13 @@ pub struct Timeline {
     /// The slave's state at `t_s` (`init`, `aligning`, `enabled`, `hold`, `fault`, `off`
     /// while no slave runs), one per sample.
     pub state: Vec<String>,
-    /// Tracking error at `t_s` (against the master's command at that instant), m; NaN-free:
-    /// samples without a command are left out of both vectors' pairing by `tracking_t_s`.
-    pub tracking_t_s: Vec<f64>,
-    /// See [`Self::tracking_t_s`].
-    pub tracking_error_m: Vec<f64>,
-    /// Accepted setpoints' time on the way (at their arrival, s; ms), decimated.
-    pub transit_t_s: Vec<f64>,
-    /// See [`Self::transit_t_s`].
-    pub transit_ms: Vec<f64>,
-    /// The configured one-way delay toward the slave (at s; ms), a step function.
-    pub configured_t_s: Vec<f64>,
-    /// See [`Self::configured_t_s`].
-    pub configured_delay_ms: Vec<f64>,
+    /// Tracking error against the master's command at that instant, `(s, m)`; cycles
+    /// without a known command are left out.
+    pub tracking_error_m: Vec<(f64, f64)>,
+    /// Accepted setpoints' time on the way, `(arrival s, ms)`, decimated.
+    pub transit_ms: Vec<(f64, f64)>,
+    /// The configured one-way delay toward the slave, `(s, ms)`, a step function.
+    pub configured_delay_ms: Vec<(f64, f64)>,
     /// Each fault's span, `[start_s, end_s]`, and its label.
     pub faults: Vec<(f64, f64, String)>,
 }
