@@ -5,6 +5,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::plots::short;
 use crate::report::{LoopBaseline, Report, ScenarioReport, Verdict};
 use crate::scenario::Link;
 
@@ -324,17 +325,6 @@ fn f1(v: f64) -> String {
 /// `v` with 2 decimals.
 fn f2(v: f64) -> String {
     format!("{v:.2}")
-}
-
-/// `v` with at most 2 decimals, trailing zeros dropped.
-fn short(v: f64) -> String {
-    let s = format!("{v:.2}");
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    if s == "-0" {
-        "0".to_owned()
-    } else {
-        s.to_owned()
-    }
 }
 
 #[cfg(test)]

@@ -92,11 +92,15 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// The slave's state changes over the whole run, the killed spans marked `Off`.
+/// The records of every run of a station (a restart makes two), in time order by `key`.
+fn merged<R, T: Copy>(runs: &[R], part: impl Fn(&R) -> &[T], key: impl Fn(&T) -> u64) -> Vec<T> {
+    let mut out: Vec<T> = runs.iter().flat_map(|r| part(r).iter().copied()).collect();
+    out.sort_by_key(key);
+    out
+}
+
 fn slave_changes(files: &RunFiles, slaves: &[SlaveRecording]) -> Vec<Change> {
-    let mut out: Vec<Change> = slaves
-        .iter()
-        .flat_map(|s| s.changes.iter().copied())
-        .collect();
+    let mut out = merged(slaves, |s| &s.changes, |c| c.unix_ns);
     for a in &files.applied {
         if let Fault::RestartSlave { .. } = a.fault {
             out.push(Change {
@@ -144,27 +148,10 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
         .collect::<Result<_>>()?;
     let t0 = files.t0_unix_ns;
     let changes = slave_changes(files, &slaves);
-    let master_changes: Vec<Change> = {
-        let mut c: Vec<Change> = masters
-            .iter()
-            .flat_map(|m| m.changes.iter().copied())
-            .collect();
-        c.sort_by_key(|c| c.unix_ns);
-        c
-    };
-    let cycles: Vec<SlaveCycle> = {
-        let mut c: Vec<SlaveCycle> = slaves
-            .iter()
-            .flat_map(|s| s.cycles.iter().copied())
-            .collect();
-        c.sort_by_key(|c| c.unix_ns);
-        c
-    };
-    let mut sent: Vec<recording::Sent> = masters
-        .iter()
-        .flat_map(|m| m.sent.iter().copied())
-        .collect();
-    sent.sort_by_key(|x| x.sent_ns);
+    let master_changes = merged(&masters, |m| &m.changes, |c| c.unix_ns);
+    let cycles = merged(&slaves, |s| &s.cycles, |c| c.unix_ns);
+    let sent = merged(&masters, |m| &m.sent, |x| x.sent_ns);
+    let arrivals = merged(&slaves, |s| &s.arrivals, |a| a.unix_ns);
 
     let mut m = Metrics::default();
     let mut checks = Vec::new();
@@ -185,7 +172,7 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
         return Ok(Measured {
             metrics: m,
             checks,
-            timeline: timeline(s, files, &changes, &cycles, &sent, &slaves),
+            timeline: timeline(s, files, &changes, &cycles, &sent, &arrivals),
         });
     };
 
@@ -265,14 +252,6 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
     }
     // HOLDs outside the faults: explained by a late delivery on the host, or false.
     let jitter_ms = s.link.jitter.bound_ms(s.link.jitter_ms);
-    let arrivals: Vec<recording::Arrival> = {
-        let mut a: Vec<_> = slaves
-            .iter()
-            .flat_map(|x| x.arrivals.iter().copied())
-            .collect();
-        a.sort_by_key(|a| a.unix_ns);
-        a
-    };
     let configured_max = (0..=(s.duration_s * 10.0) as u32)
         .map(|k| s.delay_ms_at(f64::from(k) * 0.1))
         .fold(0.0, f64::max);
@@ -394,7 +373,7 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
     // Setpoints sent while the slave was running, the last second of the run aside (still
     // on the way when the master stopped): the lost ones were lost on the link.
     let counted = (start, end.saturating_sub(1_000_000_000));
-    m.messages = messages(&sent, &slaves, counted);
+    m.messages = messages(&sent, &arrivals, &slaves, counted);
     for a in &arrivals {
         let transit = a.unix_ns.saturating_sub(a.sent_ns) as f64 * 1e-6;
         m.transit_ms_max = m.transit_ms_max.max(transit);
@@ -425,7 +404,7 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
     Ok(Measured {
         metrics: m,
         checks,
-        timeline: timeline(s, files, &changes, &cycles, &sent, &slaves),
+        timeline: timeline(s, files, &changes, &cycles, &sent, &arrivals),
     })
 }
 
@@ -473,16 +452,17 @@ fn slave_summary_tracking(files: &RunFiles) -> MeanMax {
 
 /// The setpoints as the slave saw them, identified by their `sent_ns` (unique, and the same
 /// across a restart of either station).
-fn messages(sent: &[recording::Sent], slaves: &[SlaveRecording], span: (u64, u64)) -> Messages {
+fn messages(
+    sent: &[recording::Sent],
+    arrivals: &[recording::Arrival],
+    slaves: &[SlaveRecording],
+    span: (u64, u64),
+) -> Messages {
     let in_span = |ns: u64| ns >= span.0 && ns <= span.1;
     let mut seen = std::collections::HashSet::new();
     let (mut duplicated, mut reordered) = (0, 0);
     let mut newest = 0u64;
-    for a in slaves
-        .iter()
-        .flat_map(|s| s.arrivals.iter())
-        .filter(|a| in_span(a.sent_ns))
-    {
+    for a in arrivals.iter().filter(|a| in_span(a.sent_ns)) {
         if !seen.insert(a.sent_ns) {
             duplicated += 1;
         } else if a.sent_ns < newest {
@@ -682,7 +662,7 @@ fn timeline(
     changes: &[Change],
     cycles: &[SlaveCycle],
     sent: &[recording::Sent],
-    slaves: &[SlaveRecording],
+    arrivals: &[recording::Arrival],
 ) -> Timeline {
     let t0 = files.t0_unix_ns;
     let mut tl = Timeline {
@@ -699,7 +679,6 @@ fn timeline(
                 .push((s_of(c.unix_ns, t0), dist(c.ee, cmd)));
         }
     }
-    let arrivals: Vec<_> = slaves.iter().flat_map(|x| x.arrivals.iter()).collect();
     let step = (arrivals.len() / 600).max(1);
     for a in arrivals.iter().step_by(step) {
         let transit_ms = a.unix_ns.saturating_sub(a.sent_ns) as f64 * 1e-6;

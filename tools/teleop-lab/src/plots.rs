@@ -408,8 +408,8 @@ fn min_max(xs: impl IntoIterator<Item = f64>) -> (f64, f64) {
         })
 }
 
-/// `v` with at most 2 decimals, trailing zeros dropped.
-fn short(v: f64) -> String {
+/// `v` with at most 2 decimals, trailing zeros dropped (also the report's tables).
+pub(crate) fn short(v: f64) -> String {
     let s = format!("{v:.2}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
     if s == "-0" {

@@ -95,34 +95,10 @@ struct Wiring {
 }
 
 impl Wiring {
-    fn slave_args(&self, dir: &Path, name: &str, duration_s: f64) -> Vec<String> {
-        let mut a = vec![
-            "--listen".to_owned(),
-            format!("tcp/127.0.0.1:{}", self.slave_port),
-            "--station-config".to_owned(),
-            dir.join("slave.toml").display().to_string(),
-            "--duration".to_owned(),
-            format!("{duration_s:.3}"),
-            "--summary".to_owned(),
-            dir.join(format!("{name}.json")).display().to_string(),
-            "--record".to_owned(),
-            dir.join(format!("{name}.mcap")).display().to_string(),
-            "--link-rtt-ms".to_owned(),
-            self.rtt_ms.clone(),
-        ];
-        if self.transport == Transport::Udp {
-            a.push("--listen".to_owned());
-            a.push(format!("udp/127.0.0.1:{}", self.slave_port));
-        }
-        a
-    }
-
-    fn master_args(&self, dir: &Path, name: &str, s: &Scenario, duration_s: f64) -> Vec<String> {
+    /// What every station of the run gets: its duration, its summary and recording as
+    /// `dir/<name>.*`, the link's round trip.
+    fn common_args(&self, dir: &Path, name: &str, duration_s: f64) -> Vec<String> {
         vec![
-            "--connect".to_owned(),
-            format!("{}/127.0.0.1:{}", self.transport.as_str(), self.relay_port),
-            "--controller".to_owned(),
-            s.mode.as_str().to_owned(),
             "--duration".to_owned(),
             format!("{duration_s:.3}"),
             "--summary".to_owned(),
@@ -132,6 +108,32 @@ impl Wiring {
             "--link-rtt-ms".to_owned(),
             self.rtt_ms.clone(),
         ]
+    }
+
+    fn slave_args(&self, dir: &Path, name: &str, duration_s: f64) -> Vec<String> {
+        let mut a = vec![
+            "--listen".to_owned(),
+            format!("tcp/127.0.0.1:{}", self.slave_port),
+            "--station-config".to_owned(),
+            dir.join("slave.toml").display().to_string(),
+        ];
+        a.extend(self.common_args(dir, name, duration_s));
+        if self.transport == Transport::Udp {
+            a.push("--listen".to_owned());
+            a.push(format!("udp/127.0.0.1:{}", self.slave_port));
+        }
+        a
+    }
+
+    fn master_args(&self, dir: &Path, name: &str, s: &Scenario, duration_s: f64) -> Vec<String> {
+        let mut a = vec![
+            "--connect".to_owned(),
+            format!("{}/127.0.0.1:{}", self.transport.as_str(), self.relay_port),
+            "--controller".to_owned(),
+            s.mode.as_str().to_owned(),
+        ];
+        a.extend(self.common_args(dir, name, duration_s));
+        a
     }
 
     fn relay(&self, cmd: &str) -> Result<()> {
