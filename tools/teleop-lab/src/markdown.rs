@@ -12,7 +12,7 @@ use crate::scenario::Link;
 /// The summary table's header.
 const TABLE_HEADER: &str = "| Scenario | Transport | Mode | Link | Faults | Verdict \
     | Tracking mean / max (mm) | Effort (mJ) | HOLD entries | Time in HOLD (s) \
-    | False HOLDs | Detect max (ms) | Re-arm / recovery max (ms) | Stale rejected \
+    | False HOLDs | Detect max (late) (ms) | Re-arm / recovery max (ms) | Stale rejected \
     | Stale applied | Lost / dup / reordered | Playout max (ms) | RTT p50 (ms) |";
 
 /// Shown for what does not apply (no fault: no detection time).
@@ -46,8 +46,9 @@ pub fn render(report: &Report, plots: &[String]) -> String {
     md.push_str(".\n\n");
     let _ = writeln!(
         md,
-        "Timing judged against {}: re-armed within {} ms of the link's return, HOLD within the \
-         budget + {} ms.\n",
+        "Timing judged against {}: re-armed within {} ms of the link's return, HOLD at most {} \
+         ms later than the link rule promises (the budget from the last setpoint in, plus the \
+         slave's own loop stall then: the figure in brackets after the detection time).\n",
         if report.margins == crate::metrics::Margins::TARGETS {
             "the targets"
         } else {
@@ -191,7 +192,7 @@ fn summary_row(r: &ScenarioReport, timeline: Option<&str>) -> String {
             f2(m.hold_s),
             m.false_holds.to_string(),
             if faulted {
-                f1(m.detect_ms_max)
+                format!("{} ({})", f1(m.detect_ms_max), f1(m.detect_late_ms_max))
             } else {
                 NA.to_owned()
             },
@@ -510,7 +511,7 @@ mod tests {
         let cut = cells(rows[4]);
         assert_eq!(cut[4], "reset 1 s");
         assert_eq!(cut[5], "FAIL");
-        assert_eq!(cut[11], "41.2");
+        assert_eq!(cut[11], "41.2 (0.0)");
         assert_eq!(cut[12], "450.0 / 1200.0");
         let broken = cells(rows[5]);
         assert_eq!(broken[5], "ERROR");

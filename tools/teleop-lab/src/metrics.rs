@@ -44,8 +44,8 @@ pub const RECOVERY_MS: f64 = 300.0;
 pub struct Margins {
     /// Link back -> re-armed, at most, ms.
     pub recovery_ms: f64,
-    /// Allowance on top of the HOLD budget for detecting a fault (the host, the recording's
-    /// 1 ms cycles), ms.
+    /// Allowance for detecting a fault on top of what the link rule promises (the budget
+    /// from the last setpoint in, decided on the next cycle however late it ran), ms.
     pub detect_ms: f64,
 }
 
@@ -55,8 +55,7 @@ impl Margins {
         recovery_ms: RECOVERY_MS,
         detect_ms: 10.0,
     };
-    /// Room for a loaded host: twice the recovery target, 30 ms over the budget (the slave's
-    /// own stall at that moment comes on top of the budget, as the link rule says).
+    /// Room for a loaded host: twice the recovery target, 30 ms over the promise.
     pub const UNDER_LOAD: Self = Self {
         recovery_ms: 2.0 * RECOVERY_MS,
         detect_ms: 30.0,
@@ -134,6 +133,30 @@ fn first_after(changes: &[Change], t: u64, to: &[State]) -> Option<u64> {
         .map(|c| c.unix_ns)
 }
 
+/// The slave's HOLD budget in force at `t` (its last cycle before), ms.
+fn budget_at(cycles: &[SlaveCycle], t: u64) -> f64 {
+    cycles
+        .get(cycles.partition_point(|c| c.unix_ns < t).saturating_sub(1))
+        .map_or(0.0, |c| c.budget_ms)
+}
+
+/// The longest a station's loop stalled from `from` to `to` (UNIX ns), ms, from its cycles
+/// (deadline, lateness ms) in time order: the largest lateness of a cycle run then, or the
+/// largest time between two cycles' runs beyond the 1 ms period (a loop that skips missed
+/// deadlines runs the next one on time, long after the last).
+fn stall_ms(runs: &[(u64, f64)], from: u64, to: u64) -> f64 {
+    let lo = runs.partition_point(|r| r.0 < from).saturating_sub(1);
+    let hi = runs.partition_point(|r| r.0 <= to);
+    let ran = |r: &(u64, f64)| r.0 as f64 * 1e-6 + r.1;
+    let window = &runs[lo..hi.max(lo)];
+    let late = window.iter().map(|r| r.1).fold(0.0, f64::max);
+    let gap = window
+        .windows(2)
+        .map(|w| ran(&w[1]) - ran(&w[0]) - 1.0)
+        .fold(0.0, f64::max);
+    late.max(gap)
+}
+
 /// Measures a run of `s`.
 pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measured> {
     let slaves: Vec<SlaveRecording> = files
@@ -152,6 +175,11 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
     let cycles = merged(&slaves, |s| &s.cycles, |c| c.unix_ns);
     let sent = merged(&masters, |m| &m.sent, |x| x.sent_ns);
     let arrivals = merged(&slaves, |s| &s.arrivals, |a| a.unix_ns);
+    let slave_runs: Vec<(u64, f64)> = cycles.iter().map(|c| (c.unix_ns, c.lateness_ms)).collect();
+    let master_runs: Vec<(u64, f64)> = merged(&masters, |m| &m.cycles, |c| c.unix_ns)
+        .iter()
+        .map(|c| (c.unix_ns, c.lateness_ms))
+        .collect();
 
     let mut m = Metrics::default();
     let mut checks = Vec::new();
@@ -236,7 +264,23 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
             continue;
         };
         m.faults += 1;
-        m.detect_ms_max = m.detect_ms_max.max((held - a.start_unix_ns) as f64 * 1e-6);
+        let detect_ms = (held - a.start_unix_ns) as f64 * 1e-6;
+        m.detect_ms_max = m.detect_ms_max.max(detect_ms);
+        // What the link rule promises: HOLD a budget after the last setpoint in (the master
+        // watches the slave's states, not recorded: from the fault), decided on the watcher's
+        // next cycle, however late its loop ran then.
+        let (runs, last_in) = if matches!(a.fault, Fault::RestartSlave { .. }) {
+            (&master_runs, a.start_unix_ns)
+        } else {
+            let i = arrivals.partition_point(|x| x.unix_ns < held);
+            let last = i.checked_sub(1).map_or(0, |i| arrivals[i].unix_ns);
+            (&slave_runs, last.max(a.start_unix_ns))
+        };
+        let budget_ms = budget_at(&cycles, held);
+        let stall = stall_ms(runs, last_in, held);
+        m.detect_stall_ms_max = m.detect_stall_ms_max.max(stall);
+        let promised_ms = (last_in - a.start_unix_ns) as f64 * 1e-6 + budget_ms + stall;
+        m.detect_late_ms_max = m.detect_late_ms_max.max(detect_ms - promised_ms);
         match recovered {
             Some(t) => {
                 m.recovery_ms_max = m
@@ -265,9 +309,7 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
         if windows.iter().any(|w| h >= w.0 && h <= w.1) {
             continue;
         }
-        let budget = cycles
-            .get(cycles.partition_point(|c| c.unix_ns < h).saturating_sub(1))
-            .map_or(0.0, |c| c.budget_ms);
+        let budget = budget_at(&cycles, h);
         let from = arrivals.partition_point(|a| a.unix_ns < h.saturating_sub(100_000_000));
         let to = arrivals.partition_point(|a| a.unix_ns <= h + 100_000_000);
         let late_ms = arrivals[from..to]
@@ -572,11 +614,19 @@ fn expectations(s: &Scenario, m: &Metrics, expected_faults: u32, margins: Margin
             );
             check(
                 &mut out,
-                format!("HOLD within the budget (+{} ms)", margins.detect_ms),
-                m.detect_ms_max <= m.budget_ms_max + margins.detect_ms,
                 format!(
-                    "detected after {:.1} ms, budget up to {:.1} ms",
-                    m.detect_ms_max, m.budget_ms_max
+                    "HOLD within the budget of the last setpoint in, the watcher's own loop \
+                     stall aside (+{} ms)",
+                    margins.detect_ms
+                ),
+                m.detect_late_ms_max <= margins.detect_ms,
+                format!(
+                    "detected after {:.1} ms, {:.1} ms later than the budget (up to {:.1} ms) \
+                     and the loop's stall (up to {:.1} ms) allow",
+                    m.detect_ms_max,
+                    m.detect_late_ms_max.max(0.0),
+                    m.budget_ms_max,
+                    m.detect_stall_ms_max
                 ),
             );
             let restart = s
@@ -698,4 +748,25 @@ fn timeline(
         ));
     }
     tl
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn a_stall_is_the_late_cycle_or_the_gap_before_a_skipped_one() {
+        // On time every ms, then a cycle 7 ms late, then 20 ms skipped (run on time).
+        let mut runs: Vec<(u64, f64)> = (0..10).map(|k| (k * MS, 0.05)).collect();
+        runs.push((10 * MS, 7.0));
+        runs.extend((31..40).map(|k| (k * MS, 0.05)));
+        assert!((stall_ms(&runs, 0, 5 * MS) - 0.05).abs() < 1e-9);
+        assert!((stall_ms(&runs, 9 * MS, 10 * MS) - 7.0).abs() < 1e-9);
+        // From the cycle of 10 ms (ran at 17) to the one of 31 ms (ran at 31.05): 13.05 ms
+        // beyond the period.
+        assert!((stall_ms(&runs, 12 * MS, 35 * MS) - 13.05).abs() < 1e-6);
+        assert_eq!(stall_ms(&[], 0, MS), 0.0);
+    }
 }

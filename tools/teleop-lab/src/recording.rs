@@ -23,12 +23,16 @@ pub struct SlaveCycle {
     pub ee: [f64; 2],
     /// HOLD budget in force, ms.
     pub budget_ms: f64,
+    /// How late the cycle ran after its deadline, ms.
+    pub lateness_ms: f64,
 }
 
 /// A setpoint the slave accepted.
 #[derive(Debug, Clone, Copy)]
 pub struct Arrival {
-    /// Arrival, UNIX ns.
+    /// Arrival, UNIX ns: the slave's own arrival stamp, put on the UNIX axis by the smallest
+    /// `log_time - arrival` of the recording (the recorder takes a record after it arrived,
+    /// sometimes much later on a loaded host: its log time is not the arrival).
     pub unix_ns: u64,
     /// Sequence number.
     pub seq: u64,
@@ -130,6 +134,8 @@ pub struct MasterCycle {
     pub ee: [f64; 2],
     /// The operator's force on the handle, N.
     pub f_h: [f64; 2],
+    /// How late the cycle ran after its deadline, ms.
+    pub lateness_ms: f64,
 }
 
 /// A master station's recording.
@@ -149,12 +155,14 @@ struct SlaveInternal {
     state: String,
     ee_m: [f64; 2],
     budget_ms: f64,
+    lateness_us: f64,
 }
 
 #[derive(Deserialize)]
 struct SetpointRx {
     seq: u64,
     sent_ns: u64,
+    arrival_mono_ns: u64,
 }
 
 #[derive(Deserialize)]
@@ -181,6 +189,7 @@ struct MasterInternal {
     state: String,
     ee_m: [f64; 2],
     f_h_n: [f64; 2],
+    lateness_us: f64,
 }
 
 /// Calls `each(topic, log_time_ns, data)` for every message of the recording at `path` up to
@@ -261,18 +270,12 @@ fn place<I: Cycle, C>(
 pub fn read_slave(path: &Path) -> Result<SlaveRecording> {
     let mut internal: Vec<(u64, SlaveInternal)> = Vec::new();
     let mut transitions: Vec<TransitionRec> = Vec::new();
+    let mut arrived: Vec<(u64, SetpointRx)> = Vec::new();
     let mut rec = SlaveRecording::default();
     rec.complete = messages(path, |topic, log, data| {
         match topic {
             "/slave/internal" => internal.push((log, serde_json::from_slice(data)?)),
-            "/slave/setpoint_rx" => {
-                let s: SetpointRx = serde_json::from_slice(data)?;
-                rec.arrivals.push(Arrival {
-                    unix_ns: log,
-                    seq: s.seq,
-                    sent_ns: s.sent_ns,
-                });
-            }
+            "/slave/setpoint_rx" => arrived.push((log, serde_json::from_slice(data)?)),
             "/slave/transitions" => transitions.push(serde_json::from_slice(data)?),
             "/slave/rejected" => {
                 let r: RejectedRec = serde_json::from_slice(data)?;
@@ -291,7 +294,21 @@ pub fn read_slave(path: &Path) -> Result<SlaveRecording> {
         state: State::parse(&i.state),
         ee: i.ee_m,
         budget_ms: i.budget_ms,
+        lateness_ms: i.lateness_us * 1e-3,
     });
+    let pairs: Vec<(u64, f64)> = arrived
+        .iter()
+        .map(|(log, a)| (*log, a.arrival_mono_ns as f64 * 1e-9))
+        .collect();
+    let offset = offset_ns(&pairs);
+    rec.arrivals = arrived
+        .into_iter()
+        .map(|(_, a)| Arrival {
+            unix_ns: on_axis(offset, a.arrival_mono_ns as f64 * 1e-9),
+            seq: a.seq,
+            sent_ns: a.sent_ns,
+        })
+        .collect();
     rec.arrivals.sort_by_key(|a| a.unix_ns);
     Ok(rec)
 }
@@ -322,6 +339,7 @@ pub fn read_master(path: &Path) -> Result<MasterRecording> {
         state: State::parse(&i.state),
         ee: i.ee_m,
         f_h: i.f_h_n,
+        lateness_ms: i.lateness_us * 1e-3,
     });
     rec.sent.sort_by_key(|s| s.sent_ns);
     Ok(rec)

@@ -164,6 +164,14 @@ pub struct Metrics {
     pub faults: u32,
     /// The longest time from a fault's start to the slave's HOLD, ms.
     pub detect_ms_max: f64,
+    /// The most a HOLD came later than the link rule promises, ms: the budget in force,
+    /// counted from the last setpoint that arrived (it may have been on the way when the
+    /// fault began), plus the watching station's own loop stall then (a stalled loop
+    /// decides late). Checked against the margin; 0 when every HOLD came in time.
+    pub detect_late_ms_max: f64,
+    /// The watching station's loop stall around those HOLDs at its largest, ms (what
+    /// [`Self::detect_late_ms_max`] allowed for it).
+    pub detect_stall_ms_max: f64,
     /// The longest time from the link's return (end of an outage, SIGCONT, restart) to the
     /// slave's ENABLED, ms.
     pub recovery_ms_max: f64,
