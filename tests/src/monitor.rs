@@ -486,6 +486,18 @@ impl Monitor {
         lock(&self.states).clone()
     }
 
+    /// The slowest delivery of a slave state to this monitor so far (its send stamp to its
+    /// arrival here), s: what the host's scheduling and zenoh cost a message between two
+    /// processes of this host at worst in the run, a measure of the way the other messages
+    /// took too (0 before any state).
+    #[must_use]
+    pub fn slowest_state_delivery_s(&self) -> f64 {
+        lock(&self.states)
+            .iter()
+            .map(|(t, st)| t - self.sent_s(st.sent_ns))
+            .fold(0.0, f64::max)
+    }
+
     /// A copy of the device torques received so far.
     #[must_use]
     pub fn torques(&self) -> Vec<(f64, DeviceTorque)> {

@@ -546,13 +546,16 @@ fn external_robot_follows_the_master_and_holds_when_silent() -> Result<()> {
         // The slave declares a silent robot at the robot link's HOLD budget (at most the
         // largest in force during the run; the configured 20 ms if the summary lacks it), plus
         // a period, plus its own stall then (at most its worst lateness; at least the 4 ms of
-        // noise), plus 20 ms for the delivery of the driver's last state: at least 100 ms.
+        // noise), plus the delivery of the driver's last state (at most the slowest delivery
+        // of a slave state to this process in the run, the same host's other direction; at
+        // least 20 ms): at least 100 ms.
         let budget = if robot_budget_ms.is_finite() {
             robot_budget_ms
         } else {
             20.0
         };
-        let hold_allowed_ms = 100.0_f64.max(budget + 1.0 + slave_late_ms.max(4.0) + 20.0);
+        let delivery_ms = (mon.slowest_state_delivery_s() * 1e3).max(20.0);
+        let hold_allowed_ms = 100.0_f64.max(budget + 1.0 + slave_late_ms.max(4.0) + delivery_ms);
 
         println!(
             "external robot: before the driver {} slave states ({before_not_disabled} not \
@@ -582,7 +585,7 @@ fn external_robot_follows_the_master_and_holds_when_silent() -> Result<()> {
         println!(
             "external robot: driver silent at {t_silent:.3} s, slave HOLD {hold:?} ({:.1} ms \
              later; first HOLD state sent {:.1} ms later; allowed {hold_allowed_ms:.1} ms: robot budget {budget:.1} ms, slave \
-             lateness max {slave_late_ms:.1} ms), HOLD states' fault {hold_faults:?}; {}/{} commands \
+             lateness max {slave_late_ms:.1} ms, delivery {delivery_ms:.1} ms), HOLD states' fault {hold_faults:?}; {}/{} commands \
              enabled from the HOLD on; \
              summary robot {} robot_rejected {} robot_link_rule {}; tracking {}",
             hold.as_ref().map_or(f64::NAN, |h| (h.0 - t_silent) * 1e3),

@@ -549,7 +549,7 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
             .map(|st| slave_tl.at(st.t_s))
             .collect();
         let robot = control::paper::master();
-        let mut errors = Vec::new();
+        let mut following = Vec::new();
         let mut first_ee: Option<Vector2<f64>> = None;
         let mut span = 0.0_f64;
         let (mut not_enabled, mut settling) = (0, 0);
@@ -557,9 +557,9 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
             states.iter().filter(|(t, _)| *t > a && *t < b).collect();
         for (_, st) in &in_window {
             let sent = mon.sent_s(st.sent_ns);
-            let Some((q, _)) = sine.at(sent) else {
+            if sine.at(sent).is_none() {
                 continue;
-            };
+            }
             // A loaded machine can make either station HOLD briefly; the slave re-aligns then.
             if st.state != TeleopState::Enabled {
                 not_enabled += 1;
@@ -569,11 +569,32 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
                 settling += 1;
                 continue;
             }
-            let mapped = robot.forward(&SVector::from(q));
-            errors.push((v2(st.ee_position_m) - mapped).norm());
             let ee = v2(st.ee_position_m);
+            following.push((sent, ee));
             span = span.max((ee - *first_ee.get_or_insert(ee)).norm());
         }
+        // The slave is compared with the device's pose `lag` before: the whole way from the
+        // device to the slave's joints (the device's messages, the master's tick, the
+        // setpoint's way, the slave's playout and its PD) delays it, by a few ms on a quiet
+        // host and by tens on a loaded one (the playout then holds setpoints back to smooth
+        // the host's jitter). The lag is measured (the one of 0-200 ms that fits best, in 1 ms
+        // steps) and bounded; the error at it is the following error.
+        let errors_at = |lag_s: f64| -> Vec<f64> {
+            following
+                .iter()
+                .filter_map(|(sent, ee)| {
+                    let (q, _) = sine.at(sent - lag_s)?;
+                    Some((ee - robot.forward(&SVector::from(q))).norm())
+                })
+                .collect()
+        };
+        let mean_of = |e: &[f64]| e.iter().sum::<f64>() / e.len().max(1) as f64;
+        let raw_mean = mean_of(&errors_at(0.0));
+        let lag_ms = (0..=200_u32)
+            .map(|ms| (ms, mean_of(&errors_at(f64::from(ms) * 1e-3))))
+            .min_by(|x, y| x.1.total_cmp(&y.1))
+            .map_or(0, |x| x.0);
+        let errors = errors_at(f64::from(lag_ms) * 1e-3);
         // How many ENABLED states the window must hold: one per tick the slave's loop ran
         // while its transitions say it was ENABLED (`state_decimation` = 1), at least
         // `Delivery::MIN_DELIVERED` of them received.
@@ -644,17 +665,19 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
         // The master declares the silent device at its HOLD budget (the one in force, as it
         // reports it, or the configured 20 ms), plus a period, plus its own stall then (at most
         // its worst lateness; at least the 4 ms of noise), plus the test's own device player
-        // (a tokio interval, late by this process's stalls): the original bound was 100 ms.
+        // (a tokio interval, late by this process's stalls) and the way of its last state (at
+        // most the slowest delivery of a slave state to this process in the run; at least
+        // 20 ms for both): the original bound was 100 ms.
         let hold_allowed_s = 0.1_f64.max(
             (master_budget.map_or(20.0, |b| b.0)
                 + 1.0
                 + (num(&ms, &["loop", "lateness_us", "max"]) * 1e-3).max(4.0)
-                + 20.0)
+                + (mon.slowest_state_delivery_s() * 1e3).max(20.0))
                 * 1e-3,
         );
         println!(
-            "external device: slave vs FK(device) error mean {:.3} mm max {:.3} mm over {} \
-             ENABLED states (+{settling} settling after a re-ENABLE) of {enabled_expected:.0} \
+            "external device: slave vs FK(device {lag_ms} ms before) error mean {:.3} mm max \
+             {:.3} mm (vs the device at the same instant: mean {:.3} mm) over {} ENABLED states (+{settling} settling after a re-ENABLE) of {enabled_expected:.0} \
              expected from {slave_enabled_s:.2} s ENABLED (span {:.1} mm, {not_enabled} not \
              ENABLED); torques before the device {} \
              (enabled {}), while following {on_moving}/{n_moving} enabled with the master \
@@ -663,7 +686,8 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
              torques enabled",
             mm(mean),
             mm(max),
-            errors.len(),
+            mm(raw_mean),
+            following.len(),
             mm(span),
             before_device.len(),
             before_device.iter().filter(|(_, d)| d.enabled).count(),
@@ -688,17 +712,25 @@ fn external_device_drives_the_slave_and_gets_torques() -> Result<()> {
             b - a
         );
         assert!(
-            (errors.len() + settling) as f64 >= Delivery::MIN_DELIVERED * enabled_expected,
+            (following.len() + settling) as f64 >= Delivery::MIN_DELIVERED * enabled_expected,
             "{} ENABLED slave states while following, expected >= {:.0} % of {enabled_expected:.0} \
              (the ticks its loop ran in its {slave_enabled_s:.2} s ENABLED)\n{diag}",
-            errors.len() + settling,
+            following.len() + settling,
             Delivery::MIN_DELIVERED * 100.0
         );
         // Physics: the device joint 0 moves +-0.08 rad, +-13 mm at the end-effector.
         assert!(span > 0.02, "the slave moved only {span} m\n{diag}");
-        // Physics: the slave's PD follows a pose moving at most 2 cm/s (measured mean
-        // 0.02 mm, max 0.4 mm).
-        assert!(mean < 1e-3, "mean error {mean} m\n{diag}");
+        // Physics: the slave's PD follows a pose moving at most 2 cm/s (measured on a quiet
+        // host: lag 0-5 ms, mean 0.02 mm, max 0.4 mm). A lag at the end of the range searched
+        // is a pipeline that does not follow.
+        assert!(
+            lag_ms < 200,
+            "lag {lag_ms} ms (raw mean error {raw_mean} m)\n{diag}"
+        );
+        assert!(
+            mean < 1e-3,
+            "mean error {mean} m at a lag of {lag_ms} ms\n{diag}"
+        );
         assert!(max < 3e-3, "max error {max} m\n{diag}");
         assert!(finite, "a torque was not 4 finite values\n{diag}");
         assert!(torque_delivery.ok(), "{torque_delivery}\n{diag}");

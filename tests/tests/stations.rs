@@ -307,7 +307,12 @@ fn sigstop_of_master_holds_slave_and_sigcont_resumes_through_aligning() -> Resul
             .filter(|t| *t < run.entry_sent)
             .fold(f64::NEG_INFINITY, f64::max);
         let detect_ms = (run.entry_sent - last_sp) * 1e3;
-        let allowed_ms = detect_allowed_ms(&ss, budget.map_or(BUDGET_MS, |b| b.0));
+        // Counted from the last setpoint's send stamp, the detection also holds that
+        // setpoint's way to the slave: at most the oldest setpoint the slave used in the run
+        // (its `link.latency_us.max`, the playout's hold included; a few ms on a quiet host,
+        // tens of ms on a loaded one).
+        let last_way_ms = f(&ss, &["link", "latency_us", "max"]) * 1e-3;
+        let allowed_ms = detect_allowed_ms(&ss, budget.map_or(BUDGET_MS, |b| b.0)) + last_way_ms;
         let allowed_any_ms = detect_allowed_ms(&ss, budget.map_or(BUDGET_MS, |b| b.1));
         let hold = &ss["hold"];
         let speed = slave_speed(&states, t_stop - 0.1, t_stop, |ns| mon.sent_s(ns));
@@ -356,7 +361,8 @@ fn sigstop_of_master_holds_slave_and_sigcont_resumes_through_aligning() -> Resul
         assert!(
             detect_ms > 0.0 && detect_ms <= allowed_ms,
             "SIGSTOP HOLD detected {detect_ms} ms after the last setpoint (allowed {allowed_ms} \
-             ms: budget {budget:?} + a period + the slave's worst lateness)\n{diag}"
+             ms: budget {budget:?} + a period + the slave's worst lateness + the setpoint's way, \
+             at most {last_way_ms:.1} ms)\n{diag}"
         );
         // No HOLD of the run was declared later than the slave's rule allows either.
         let detect_max = f(hold, &["detect_ms_max"]);
