@@ -45,8 +45,9 @@ enum Command {
         /// baseline (0: none).
         #[arg(long, default_value_t = 3.0, value_name = "S")]
         baseline_s: f64,
-        /// Judge timing against the targets (`targets`: recovery 300 ms, detection budget +
-        /// 10 ms) or with room for a loaded host (`under-load`: 600 ms, +30 ms).
+        /// Judge timing against the targets (`targets`: re-armed 300 ms after the link's
+        /// return, HOLD at most 10 ms after the link rule's promise) or with room for a loaded
+        /// host (`under-load`: 600 ms, +30 ms).
         #[arg(long, value_enum, default_value = "targets")]
         margins: MarginsArg,
     },
