@@ -165,7 +165,11 @@ pub const DEFAULT_LINK_RTT_MS: u32 = 25;
 /// - `transport/link/tx/lease` 250 ms, `keep_alive` 5 (one every 50 ms): each side drops a
 ///   session it has not heard from for 250 ms (above the largest HOLD budget, 100 ms, below
 ///   TCP's second retransmission), so both sides forget a dead session at about the same
-///   time and a new one can be opened at once;
+///   time and a new one can be opened at once. On a long link the lease is twice the round
+///   trip instead (`max(250, 2 * rtt)`): the accepting side hears nothing for a round trip
+///   after its last handshake message, and a shorter lease closes every new session before
+///   the opener's first message is through (found by the fault matrix: at 150 ms one way,
+///   no session lived longer than 0.7 s and the pair never engaged);
 /// - `connect/retry` every 25 ms, without back-off;
 /// - `transport/unicast/open_timeout` `max(100, 4 * rtt)` ms: an attempt into a dead link
 ///   hangs this long, so it bounds the recovery; the handshake takes two round trips;
@@ -174,7 +178,7 @@ pub const DEFAULT_LINK_RTT_MS: u32 = 25;
 pub fn recovery_defaults(rtt_ms: u32) -> [(&'static str, String); 5] {
     let rtt = u64::from(rtt_ms);
     [
-        ("transport/link/tx/lease", "250".into()),
+        ("transport/link/tx/lease", (2 * rtt).max(250).to_string()),
         ("transport/link/tx/keep_alive", "5".into()),
         (
             "connect/retry",
@@ -339,6 +343,7 @@ mod tests {
             link_rtt_ms: Some(700),
             ..NetArgs::default()
         };
+        assert_eq!(get(&long, "transport/link/tx/lease"), "1400");
         assert_eq!(get(&long, "transport/unicast/open_timeout"), "2800");
         assert_eq!(get(&long, "transport/unicast/accept_timeout"), "4200");
         let cfg = NetArgs {
