@@ -9,7 +9,7 @@ use crate::joints::RawJointVec;
 use crate::spd::RawSpd2;
 use crate::{
     DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
-    OperatorCommand, Setpoint, SlaveState, Spd2, TeleopState,
+    LinkTraffic, OperatorCommand, Setpoint, SlaveState, Spd2, TeleopState,
 };
 
 /// The protocol version this crate writes and the only one it accepts.
@@ -54,6 +54,8 @@ pub enum MessageKind {
     LinkHealth = 7,
     /// [`JointCommand`], slave -> robot driver.
     JointCommand = 8,
+    /// [`LinkTraffic`], both ways (each station its own).
+    LinkTraffic = 9,
 }
 
 impl MessageKind {
@@ -67,6 +69,7 @@ impl MessageKind {
         MessageKind::DeviceTorque,
         MessageKind::LinkHealth,
         MessageKind::JointCommand,
+        MessageKind::LinkTraffic,
     ];
 
     /// The wire tag.
@@ -95,6 +98,7 @@ impl MessageKind {
             6 => Self::DeviceTorque,
             7 => Self::LinkHealth,
             8 => Self::JointCommand,
+            9 => Self::LinkTraffic,
             _ => return None,
         })
     }
@@ -115,6 +119,7 @@ impl MessageKind {
             Self::DeviceTorque => "device_torque",
             Self::LinkHealth => "link_health",
             Self::JointCommand => "joint_command",
+            Self::LinkTraffic => "link_traffic",
         }
     }
 }
@@ -145,6 +150,8 @@ pub enum Message {
     LinkHealth(LinkHealth),
     /// Slave station's joint command to an external robot driver.
     JointCommand(JointCommand),
+    /// A station's traffic on the link it watches, both ways.
+    LinkTraffic(LinkTraffic),
 }
 
 impl Message {
@@ -165,6 +172,7 @@ impl Message {
             Self::DeviceTorque(_) => MessageKind::DeviceTorque,
             Self::LinkHealth(_) => MessageKind::LinkHealth,
             Self::JointCommand(_) => MessageKind::JointCommand,
+            Self::LinkTraffic(_) => MessageKind::LinkTraffic,
         }
     }
 
@@ -188,6 +196,7 @@ impl Message {
             Self::DeviceTorque(m) => Some(m.seq),
             Self::LinkHealth(m) => Some(m.seq),
             Self::JointCommand(m) => Some(m.seq),
+            Self::LinkTraffic(m) => Some(m.seq),
         }
     }
 
@@ -210,6 +219,7 @@ impl Message {
             Self::DeviceTorque(m) => Some(m.sent_ns),
             Self::LinkHealth(m) => Some(m.sent_ns),
             Self::JointCommand(m) => Some(m.sent_ns),
+            Self::LinkTraffic(m) => Some(m.sent_ns),
         }
     }
 }
@@ -265,7 +275,8 @@ payload!(
     DeviceJointState,
     DeviceTorque,
     LinkHealth,
-    JointCommand
+    JointCommand,
+    LinkTraffic
 );
 
 /// Why a message could not be encoded.
@@ -297,8 +308,9 @@ pub enum EncodeError {
         kind: MessageKind,
     },
     /// A field holds a value out of its range (e.g. a [`LinkHealth`] budget
-    /// below the configured one, or a [`JointCommand`] with fewer or more
-    /// rates than positions); the peer would reject it, so it is never sent.
+    /// below the configured one, a [`JointCommand`] with fewer or more rates
+    /// than positions, or a [`LinkTraffic`] round trip out of order); the
+    /// peer would reject it, so it is never sent.
     #[error("{kind} field `{field}` is out of range")]
     InvalidValue {
         /// Kind of the message being encoded.
@@ -386,8 +398,9 @@ pub enum DecodeError {
         found: MessageKind,
     },
     /// A well-formed field holds a value out of its range (e.g. a
-    /// [`LinkHealth`] budget below the configured one, or a [`JointCommand`]
-    /// with fewer or more rates than positions).
+    /// [`LinkHealth`] budget below the configured one, a [`JointCommand`]
+    /// with fewer or more rates than positions, or a [`LinkTraffic`] round
+    /// trip out of order).
     #[error("{kind} field `{field}` is out of range")]
     InvalidValue {
         /// Kind announced by the header.
@@ -437,6 +450,7 @@ pub fn encode(message: &Message, buf: &mut [u8]) -> Result<usize, EncodeError> {
         Message::DeviceTorque(m) => postcard::to_slice(m, body),
         Message::LinkHealth(m) => postcard::to_slice(m, body),
         Message::JointCommand(m) => postcard::to_slice(m, body),
+        Message::LinkTraffic(m) => postcard::to_slice(m, body),
     };
     match written {
         Ok(used) => Ok(HEADER_LEN + used.len()),
@@ -504,6 +518,7 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
         MessageKind::JointCommand => {
             Message::JointCommand(body_of::<RawJointCommand>(kind, body)?.validate()?)
         }
+        MessageKind::LinkTraffic => Message::LinkTraffic(body_of(kind, body)?),
     };
     check_finite(&message).map_err(|field| DecodeError::NonFinite { kind, field })?;
     check_ranges(&message).map_err(|field| DecodeError::InvalidValue { kind, field })?;
@@ -569,7 +584,10 @@ fn check_finite(message: &Message) -> Result<(), &'static str> {
             all("ee_position_m", &m.ee_position_m)
             // `manipulability` is an Spd2, finite by construction.
         }
-        Message::Heartbeat(_) | Message::OperatorCommand(_) | Message::LinkHealth(_) => Ok(()),
+        Message::Heartbeat(_)
+        | Message::OperatorCommand(_)
+        | Message::LinkHealth(_)
+        | Message::LinkTraffic(_) => Ok(()),
         Message::DeviceJointState(m) => {
             all("q_rad", &m.q_rad)?;
             all("qd_radps", &m.qd_radps)
@@ -594,6 +612,17 @@ fn check_ranges(message: &Message) -> Result<(), &'static str> {
                 Err("budget_max_us")
             } else if m.hold_entries_without_link_fault > m.hold_entries {
                 Err("hold_entries_without_link_fault")
+            } else {
+                Ok(())
+            }
+        }
+        Message::LinkTraffic(m) => {
+            if m.rtt_max_us < m.rtt_p50_us {
+                Err("rtt_max_us")
+            } else if m.rtt_samples == 0 && m.rtt_p50_us != 0 {
+                Err("rtt_p50_us")
+            } else if m.rtt_samples == 0 && m.rtt_max_us != 0 {
+                Err("rtt_max_us")
             } else {
                 Ok(())
             }

@@ -19,9 +19,12 @@
 //! | `teleop/<rig>/alive/slave`               | liveliness token (no payload)    | slave station        | master station   | [`alive_slave`]               |
 //! | `teleop/<rig>/health/master`             | [`LinkHealth`](crate::LinkHealth) | master station      | operator UI (`teleop-ctl watch`) | [`link_health`] |
 //! | `teleop/<rig>/health/slave`              | [`LinkHealth`](crate::LinkHealth) | slave station       | operator UI (`teleop-ctl watch`) | [`link_health`] |
+//! | `teleop/<rig>/traffic/master`            | [`LinkTraffic`](crate::LinkTraffic) | master station    | operator UI (`teleop-ctl watch`) | [`link_traffic`] |
+//! | `teleop/<rig>/traffic/slave`             | [`LinkTraffic`](crate::LinkTraffic) | slave station     | operator UI (`teleop-ctl watch`) | [`link_traffic`] |
 //!
 //! Subscribers of both stations' link health use [`link_health_any`]
-//! (`teleop/<rig>/health/*`).
+//! (`teleop/<rig>/health/*`), of both stations' link traffic
+//! [`link_traffic_any`] (`teleop/<rig>/traffic/*`).
 //!
 //! Every payload is one message encoded with [`encode`](crate::encode) and
 //! read with [`decode`](crate::decode) (or [`decode_as`](crate::decode_as)).
@@ -215,6 +218,10 @@ pub enum Topic {
     MasterLinkHealth,
     /// `teleop/<rig>/health/slave`.
     SlaveLinkHealth,
+    /// `teleop/<rig>/traffic/master`.
+    MasterLinkTraffic,
+    /// `teleop/<rig>/traffic/slave`.
+    SlaveLinkTraffic,
 }
 
 impl Topic {
@@ -233,6 +240,8 @@ impl Topic {
         Topic::AliveSlave,
         Topic::MasterLinkHealth,
         Topic::SlaveLinkHealth,
+        Topic::MasterLinkTraffic,
+        Topic::SlaveLinkTraffic,
     ];
 
     /// The key without the `teleop/<rig>/` prefix.
@@ -256,6 +265,8 @@ impl Topic {
             Topic::AliveSlave => "alive/slave",
             Topic::MasterLinkHealth => "health/master",
             Topic::SlaveLinkHealth => "health/slave",
+            Topic::MasterLinkTraffic => "traffic/master",
+            Topic::SlaveLinkTraffic => "traffic/slave",
         }
     }
 
@@ -288,6 +299,7 @@ impl Topic {
             Topic::DeviceTorque => Some(MessageKind::DeviceTorque),
             Topic::RobotCommand => Some(MessageKind::JointCommand),
             Topic::MasterLinkHealth | Topic::SlaveLinkHealth => Some(MessageKind::LinkHealth),
+            Topic::MasterLinkTraffic | Topic::SlaveLinkTraffic => Some(MessageKind::LinkTraffic),
             Topic::AliveMaster | Topic::AliveSlave => None,
         }
     }
@@ -514,6 +526,36 @@ pub fn link_health_any(rig: &Rig) -> String {
     format!("{ROOT}/{}/health/*", rig.as_str())
 }
 
+/// `teleop/<rig>/traffic/<role>`: the [`LinkTraffic`](crate::LinkTraffic) of
+/// the station with `role` (`master` or `slave`), which that station
+/// publishes.
+///
+/// ```
+/// use protocol::{keys, StationRole};
+/// let rig = keys::Rig::default();
+/// assert_eq!(keys::link_traffic(&rig, StationRole::Master), "teleop/default/traffic/master");
+/// assert_eq!(keys::link_traffic(&rig, StationRole::Slave), "teleop/default/traffic/slave");
+/// ```
+#[must_use]
+pub fn link_traffic(rig: &Rig, role: StationRole) -> String {
+    match role {
+        StationRole::Master => Topic::MasterLinkTraffic.key(rig),
+        StationRole::Slave => Topic::SlaveLinkTraffic.key(rig),
+    }
+}
+
+/// `teleop/<rig>/traffic/*`: matches both stations' [`link_traffic`] keys of
+/// one rig (for a subscriber; the publisher is in the message's `role`).
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// assert_eq!(protocol::keys::link_traffic_any(&rig), "teleop/default/traffic/*");
+/// ```
+#[must_use]
+pub fn link_traffic_any(rig: &Rig) -> String {
+    format!("{ROOT}/{}/traffic/*", rig.as_str())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -558,10 +600,36 @@ mod tests {
     }
 
     #[test]
+    fn link_traffic_keys_are_the_traffic_topics() {
+        let rig = Rig::new("r").expect("valid");
+        assert_eq!(
+            link_traffic(&rig, StationRole::Master),
+            Topic::MasterLinkTraffic.key(&rig)
+        );
+        assert_eq!(
+            link_traffic(&rig, StationRole::Slave),
+            Topic::SlaveLinkTraffic.key(&rig)
+        );
+        assert_eq!(
+            link_traffic(&rig, StationRole::Master),
+            "teleop/r/traffic/master"
+        );
+        assert_eq!(
+            link_traffic(&rig, StationRole::Slave),
+            "teleop/r/traffic/slave"
+        );
+        for t in [Topic::MasterLinkTraffic, Topic::SlaveLinkTraffic] {
+            assert_eq!(t.message_kind(), Some(MessageKind::LinkTraffic));
+            assert!(!t.is_liveliness());
+        }
+    }
+
+    #[test]
     fn wildcards_match_exactly_their_own_topics() {
         let rig = Rig::new("r").expect("valid");
         let other = Rig::new("r2").expect("valid");
         let health = [Topic::MasterLinkHealth, Topic::SlaveLinkHealth];
+        let traffic = [Topic::MasterLinkTraffic, Topic::SlaveLinkTraffic];
         let alive = [Topic::AliveMaster, Topic::AliveSlave];
         for t in Topic::ALL {
             let key = t.key(&rig);
@@ -570,9 +638,15 @@ mod tests {
                 health.contains(t),
                 "{key}"
             );
+            assert_eq!(
+                matches(&link_traffic_any(&rig), &key),
+                traffic.contains(t),
+                "{key}"
+            );
             assert_eq!(matches(&alive_any(&rig), &key), alive.contains(t), "{key}");
             assert_eq!(matches(ALIVE_ALL_RIGS, &key), alive.contains(t), "{key}");
             assert!(!matches(&link_health_any(&other), &key), "{key}");
+            assert!(!matches(&link_traffic_any(&other), &key), "{key}");
             assert!(!matches(&alive_any(&other), &key), "{key}");
         }
     }

@@ -45,6 +45,7 @@
 //! | 6   | [`MessageKind::DeviceTorque`] | [`DeviceTorque`] | master -> device |
 //! | 7   | [`MessageKind::LinkHealth`] | [`LinkHealth`] | both ways (each station its own) |
 //! | 8   | [`MessageKind::JointCommand`] | [`JointCommand`] | slave -> robot driver |
+//! | 9   | [`MessageKind::LinkTraffic`] | [`LinkTraffic`] | both ways (each station its own) |
 //!
 //! The body lists the struct's fields in declaration order, with no field
 //! names or padding (version 1 uses the postcard format, but no call site
@@ -66,7 +67,8 @@
 //! truncated or over-long input, a malformed body, a joint vector over
 //! capacity, any NaN or infinity, a matrix that is not SPD, and a value out
 //! of its range (a [`LinkHealth`] budget below the configured one, a
-//! [`JointCommand`] with more or fewer rates than positions), each with its
+//! [`JointCommand`] with more or fewer rates than positions, a
+//! [`LinkTraffic`] round trip out of order), each with its
 //! own [`DecodeError`] variant. It never panics, whatever the bytes.
 //! `tests/wire_format.rs` pins the exact bytes of sample messages.
 //!
@@ -102,7 +104,7 @@ pub use crate::codec::{
 };
 pub use crate::joints::{CapacityError, JointVec};
 pub use crate::messages::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth, NullSpaceLaw,
-    OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
+    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth, LinkTraffic,
+    NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
 };
 pub use crate::spd::{Spd2, SpdError};

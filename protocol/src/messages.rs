@@ -391,6 +391,72 @@ pub struct LinkHealth {
     pub gaps_coasted: u64,
 }
 
+/// Both ways (each station publishes its own, with its [`LinkHealth`], at its
+/// heartbeat rate, on `teleop/<rig>/traffic/<role>`): a station's traffic on
+/// the link it watches, for an operator's view (`teleop-ctl watch`).
+///
+/// The link watched is the peer's stream: setpoints on the slave, slave
+/// states on the master. Counts are since the station started, windows since
+/// its previous `LinkTraffic`. One-way delay is not measured (the hosts'
+/// clocks need not agree): half the round trip is the estimate. Every
+/// duration is in microseconds.
+///
+/// [`decode`](crate::decode) rejects (and [`encode`](crate::encode) refuses)
+/// a largest round trip below the median, `rtt_max_us < rtt_p50_us`, and a
+/// non-zero median or largest round trip without a round trip measured,
+/// `rtt_samples == 0`, as
+/// [`DecodeError::InvalidValue`](crate::DecodeError::InvalidValue).
+///
+/// ```
+/// use protocol::{decode, encode_to_vec, LinkTraffic, Message, StationRole};
+/// let t = LinkTraffic {
+///     role: StationRole::Master,
+///     seq: 12,
+///     sent_ns: 1_700_000_000_000_000_000,
+///     rx: 120_000,
+///     seq_gaps: 12,
+///     rtt_samples: 100,
+///     rtt_p50_us: 850,
+///     rtt_max_us: 2_400,
+///     delivery_excess_max_us: 1_300,
+///     playout_us: 0,
+/// };
+/// let bytes = encode_to_vec(&Message::from(t)).expect("valid");
+/// assert_eq!(decode(&bytes), Ok(Message::LinkTraffic(t)));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkTraffic {
+    /// The publishing station.
+    pub role: StationRole,
+    /// Sequence number, incremented per link-traffic message sent (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch (the sender's wall clock).
+    pub sent_ns: u64,
+    /// Number of valid messages received from the peer on the link watched
+    /// (setpoints on the slave, slave states on the master) since the
+    /// station started.
+    pub rx: u64,
+    /// Number of sequence numbers missing among them (lost, or reordered on
+    /// the way) since the station started.
+    pub seq_gaps: u64,
+    /// Number of round trips (a setpoint sent -> the slave state
+    /// acknowledging it) measured in the window; always 0 from the slave.
+    pub rtt_samples: u32,
+    /// The median of the window's round trips, us; 0 when `rtt_samples` is 0.
+    pub rtt_p50_us: u32,
+    /// The largest of the window's round trips, us: at least `rtt_p50_us`;
+    /// 0 when `rtt_samples` is 0.
+    pub rtt_max_us: u32,
+    /// The largest delivery excess of a peer message in the window, us: its
+    /// time on the way beyond the fastest recent delivery (the link's and
+    /// the hosts' jitter).
+    pub delivery_excess_max_us: u32,
+    /// The slave's playout (jitter) buffer delay in force, us; 0 from the
+    /// master, or with the buffer off.
+    pub playout_us: u32,
+}
+
 /// Slave station -> external robot driver: the joint motion to track, for a
 /// position-controlled slave arm.
 ///

@@ -56,6 +56,7 @@ fn small_enums_are_pinned() {
             (6, "device_torque"),
             (7, "link_health"),
             (8, "joint_command"),
+            (9, "link_traffic"),
         ]
     );
 }

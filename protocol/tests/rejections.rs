@@ -5,8 +5,8 @@ mod common;
 use common::jv;
 use protocol::{
     DecodeError, DeviceTorque, EncodeError, HEADER_LEN, JointCommand, JointVec, LinkHealth,
-    MAX_MESSAGE_LEN, Message, MessageKind, OperatorCommand, PROTOCOL_VERSION, Setpoint, SlaveState,
-    Spd2, StationRole, decode, decode_as, encode, encode_to_vec,
+    LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind, OperatorCommand, PROTOCOL_VERSION,
+    Setpoint, SlaveState, Spd2, StationRole, decode, decode_as, encode, encode_to_vec,
 };
 
 /// A float with a distinctive bit pattern, to find a field in the encoding.
@@ -560,6 +560,171 @@ fn malformed_link_health_bodies_are_rejected() {
     assert_eq!(decode(&bytes), Err(malformed), "u32 overflow");
 }
 
+/// The bytes of `t` written by hand from the wire layout, whether or not its
+/// values are in range (`encode` refuses those that are not).
+fn link_traffic_by_hand(t: &LinkTraffic) -> Vec<u8> {
+    let mut out = vec![PROTOCOL_VERSION, MessageKind::LinkTraffic.tag()];
+    out.push(match t.role {
+        StationRole::Master => 0,
+        StationRole::Slave => 1,
+    });
+    for v in [t.seq, t.sent_ns, t.rx, t.seq_gaps] {
+        varint(&mut out, v);
+    }
+    for v in [
+        t.rtt_samples,
+        t.rtt_p50_us,
+        t.rtt_max_us,
+        t.delivery_excess_max_us,
+        t.playout_us,
+    ] {
+        varint(&mut out, v.into());
+    }
+    out
+}
+
+/// Link-traffic messages with one value out of range, with the field named
+/// in the error.
+fn invalid_link_traffics() -> Vec<(&'static str, LinkTraffic)> {
+    let ok = common::link_traffic_master();
+    vec![
+        // The largest round trip below the median.
+        (
+            "rtt_max_us",
+            LinkTraffic {
+                rtt_max_us: ok.rtt_p50_us - 1,
+                ..ok
+            },
+        ),
+        (
+            "rtt_max_us",
+            LinkTraffic {
+                rtt_max_us: 0,
+                ..ok
+            },
+        ),
+        // A median without a round trip measured...
+        (
+            "rtt_p50_us",
+            LinkTraffic {
+                rtt_samples: 0,
+                ..ok
+            },
+        ),
+        (
+            "rtt_p50_us",
+            LinkTraffic {
+                role: StationRole::Slave,
+                rtt_samples: 0,
+                rtt_p50_us: 1,
+                rtt_max_us: 1,
+                ..ok
+            },
+        ),
+        // ... or a largest round trip without one.
+        (
+            "rtt_max_us",
+            LinkTraffic {
+                rtt_samples: 0,
+                rtt_p50_us: 0,
+                ..ok
+            },
+        ),
+    ]
+}
+
+#[test]
+fn link_traffic_by_hand_matches_the_encoder() {
+    let ok = common::link_traffic_master();
+    let slave = LinkTraffic {
+        role: StationRole::Slave,
+        rtt_samples: 0,
+        rtt_p50_us: 0,
+        rtt_max_us: 0,
+        playout_us: 20_000,
+        ..ok
+    };
+    let edge = LinkTraffic {
+        role: StationRole::Slave,
+        seq: u64::MAX,
+        sent_ns: 0,
+        rx: 127,
+        seq_gaps: 128,
+        rtt_samples: u32::MAX,
+        rtt_p50_us: 0,
+        rtt_max_us: u32::MAX,
+        delivery_excess_max_us: u32::MAX,
+        playout_us: 128,
+    };
+    for t in [ok, slave, edge] {
+        assert_eq!(link_traffic_by_hand(&t), bytes_of(&t.into()), "{t:?}");
+    }
+}
+
+#[test]
+fn link_traffic_round_trips_out_of_order_are_rejected() {
+    for (field, t) in invalid_link_traffics() {
+        let kind = MessageKind::LinkTraffic;
+        assert_eq!(
+            decode(&link_traffic_by_hand(&t)),
+            Err(DecodeError::InvalidValue { kind, field }),
+            "{t:?}"
+        );
+        assert_eq!(
+            encode_to_vec(&t.into()),
+            Err(EncodeError::InvalidValue { kind, field }),
+            "{t:?}"
+        );
+        let mut buf = [0u8; MAX_MESSAGE_LEN];
+        assert_eq!(
+            encode(&t.into(), &mut buf),
+            Err(EncodeError::InvalidValue { kind, field })
+        );
+    }
+    // Equal round trips (one measured in the window), and no round trip with
+    // zeros (what the slave sends), are valid.
+    let ok = common::link_traffic_master();
+    let one = LinkTraffic {
+        rtt_samples: 1,
+        rtt_p50_us: 900,
+        rtt_max_us: 900,
+        ..ok
+    };
+    let none = LinkTraffic {
+        rtt_samples: 0,
+        rtt_p50_us: 0,
+        rtt_max_us: 0,
+        ..ok
+    };
+    for t in [one, none] {
+        assert_eq!(decode(&link_traffic_by_hand(&t)), Ok(t.into()), "{t:?}");
+    }
+}
+
+#[test]
+fn malformed_link_traffic_bodies_are_rejected() {
+    let t = common::link_traffic_master();
+    let ok = link_traffic_by_hand(&t);
+    let malformed = DecodeError::Malformed {
+        kind: MessageKind::LinkTraffic,
+    };
+    // Role 2 does not exist.
+    let mut bytes = ok.clone();
+    bytes[2] = 2;
+    assert_eq!(decode(&bytes), Err(malformed), "role");
+    // `rtt_samples` holding 2^32 (a valid u64 varint, too large for a u32)
+    // instead of 100 (64), the rest unchanged.
+    let mut bytes = vec![PROTOCOL_VERSION, MessageKind::LinkTraffic.tag(), 0];
+    for v in [t.seq, t.sent_ns, t.rx, t.seq_gaps] {
+        varint(&mut bytes, v);
+    }
+    let at = bytes.len();
+    assert_eq!(ok[at], 0x64);
+    varint(&mut bytes, 1u64 << 32);
+    bytes.extend_from_slice(&ok[at + 1..]);
+    assert_eq!(decode(&bytes), Err(malformed), "u32 overflow");
+}
+
 /// The bytes of a joint command written by hand from the wire layout,
 /// whether or not its vectors have the same length (`encode` refuses those
 /// that do not).
@@ -750,7 +915,26 @@ fn largest_messages_fit_max_message_len() {
         hold_entries_without_link_fault: u32::MAX,
         gaps_coasted: u64::MAX,
     };
-    for m in [st.into(), d.into(), t.into(), h.into(), c.into()] {
+    let traffic = LinkTraffic {
+        role: StationRole::Slave,
+        seq: u64::MAX,
+        sent_ns: u64::MAX,
+        rx: u64::MAX,
+        seq_gaps: u64::MAX,
+        rtt_samples: u32::MAX,
+        rtt_p50_us: u32::MAX,
+        rtt_max_us: u32::MAX,
+        delivery_excess_max_us: u32::MAX,
+        playout_us: u32::MAX,
+    };
+    for m in [
+        st.into(),
+        d.into(),
+        t.into(),
+        h.into(),
+        c.into(),
+        traffic.into(),
+    ] {
         let mut buf = [0u8; MAX_MESSAGE_LEN];
         let n = encode(&m, &mut buf).expect("fits MAX_MESSAGE_LEN");
         assert!(n > HEADER_LEN);

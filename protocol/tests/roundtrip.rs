@@ -6,8 +6,9 @@ mod common;
 use proptest::prelude::*;
 use protocol::{
     DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat, JointCommand,
-    JointVec, LinkHealth, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceLaw, OperatorCommand,
-    Setpoint, SlaveState, Spd2, StationRole, TeleopState, decode, encode, encode_to_vec,
+    JointVec, LinkHealth, LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceLaw,
+    OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState, decode, encode,
+    encode_to_vec,
 };
 
 fn finite() -> impl Strategy<Value = f64> {
@@ -223,6 +224,66 @@ fn budgets() -> impl Strategy<Value = [u32; 3]> {
     })
 }
 
+/// A valid link traffic: no round-trip statistics without a round trip
+/// measured (`rtt_samples` 0, as the slave always sends, gives zeros), and
+/// otherwise `rtt_p50_us <= rtt_max_us` (equal values included, as sorted
+/// pairs).
+fn link_traffic() -> impl Strategy<Value = LinkTraffic> {
+    let rtt_samples = prop_oneof![
+        1 => Just(0u32),
+        3 => 1..=u32::MAX,
+    ];
+    (
+        (
+            prop::sample::select(StationRole::ALL),
+            any::<u64>(),
+            any::<u64>(),
+            any::<u64>(),
+            any::<u64>(),
+        ),
+        (rtt_samples, rtts(), any::<u32>(), any::<u32>()),
+    )
+        .prop_map(
+            |(
+                (role, seq, sent_ns, rx, seq_gaps),
+                (rtt_samples, [rtt_p50_us, rtt_max_us], delivery_excess_max_us, playout_us),
+            )| {
+                let [rtt_p50_us, rtt_max_us] = if rtt_samples == 0 {
+                    [0, 0]
+                } else {
+                    [rtt_p50_us, rtt_max_us]
+                };
+                LinkTraffic {
+                    role,
+                    seq,
+                    sent_ns,
+                    rx,
+                    seq_gaps,
+                    rtt_samples,
+                    rtt_p50_us,
+                    rtt_max_us,
+                    delivery_excess_max_us,
+                    playout_us,
+                }
+            },
+        )
+}
+
+/// A median and a largest round trip in order, often equal (a single round
+/// trip in the window), sometimes at the ends of the `u32` range.
+fn rtts() -> impl Strategy<Value = [u32; 2]> {
+    let rtt = prop_oneof![
+        3 => any::<u32>(),
+        1 => Just(0u32),
+        1 => Just(850u32),
+        1 => Just(u32::MAX),
+    ];
+    [rtt.clone(), rtt].prop_map(|mut r| {
+        r.sort_unstable();
+        r
+    })
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
         setpoint().prop_map(Message::from),
@@ -233,6 +294,7 @@ fn message() -> impl Strategy<Value = Message> {
         device_torque().prop_map(Message::from),
         link_health().prop_map(Message::from),
         joint_command().prop_map(Message::from),
+        link_traffic().prop_map(Message::from),
     ]
 }
 
@@ -303,6 +365,40 @@ proptest! {
     }
 
     #[test]
+    fn link_traffic_round_trips_out_of_order_are_never_sent(
+        t in link_traffic(),
+        which in 0usize..3,
+        by in 1u32..=u32::MAX,
+    ) {
+        let mut bad = t;
+        let field = match which {
+            0 if t.rtt_p50_us > 0 => {
+                // The largest round trip below the median.
+                bad.rtt_max_us = t.rtt_p50_us.saturating_sub(by);
+                "rtt_max_us"
+            }
+            1 => {
+                // A median (and a largest, as large) without a round trip measured.
+                bad.rtt_samples = 0;
+                bad.rtt_p50_us = by;
+                bad.rtt_max_us = t.rtt_max_us.max(by);
+                "rtt_p50_us"
+            }
+            _ => {
+                // A largest round trip without a round trip measured.
+                bad.rtt_samples = 0;
+                bad.rtt_p50_us = 0;
+                bad.rtt_max_us = by;
+                "rtt_max_us"
+            }
+        };
+        prop_assert_eq!(
+            encode_to_vec(&bad.into()),
+            Err(EncodeError::InvalidValue { kind: MessageKind::LinkTraffic, field })
+        );
+    }
+
+    #[test]
     fn joint_commands_with_vectors_of_different_lengths_are_never_sent(
         c in joint_command(),
         q in joints(),
@@ -326,7 +422,7 @@ proptest! {
 
     #[test]
     fn arbitrary_bodies_behind_a_valid_header_never_panic(
-        tag in 0u8..10,
+        tag in 0u8..11,
         body in prop::collection::vec(any::<u8>(), 0..300),
     ) {
         let mut bytes = vec![protocol::PROTOCOL_VERSION, tag];

@@ -74,6 +74,14 @@ const VECTORS: &[(&str, &str)] = &[
         // 01 08 | seq=1 | sent_ns=5 | q_rad: len 0 | qd_radps: len 0 | enabled=0
         "01080105000000",
     ),
+    (
+        "link_traffic_master",
+        // 01 09 | role=master(0) | seq=12 (0c) | sent_ns varint (9 bytes, as in `setpoint`)
+        // | rx=120000 (c0 a9 07) | seq_gaps=12 (0c) | rtt_samples=100 (64)
+        // | rtt_p50_us=850 (d2 06) | rtt_max_us=2400 (e0 12)
+        // | delivery_excess_max_us=1300 (94 0a) | playout_us=0 (00)
+        "0109000c8080a8b1e39fe7cb17c0a9070c64d206e012940a00",
+    ),
 ];
 
 #[test]

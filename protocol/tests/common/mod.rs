@@ -4,7 +4,8 @@
 
 use protocol::{
     DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
-    Message, NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState,
+    LinkTraffic, Message, NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole,
+    TeleopState,
 };
 
 /// A joint vector from a slice that is known to fit.
@@ -110,6 +111,25 @@ pub fn link_health_noisy() -> LinkHealth {
     }
 }
 
+/// A master's view of a lossy link: 120000 slave states since start with 12
+/// missing, and in the last window 100 round trips (median 0.85 ms, largest
+/// 2.4 ms) and a slave state up to 1.3 ms later than the fastest; no playout
+/// buffer (a master has none).
+pub fn link_traffic_master() -> LinkTraffic {
+    LinkTraffic {
+        role: StationRole::Master,
+        seq: 12,
+        sent_ns: 1_700_000_000_000_000_000,
+        rx: 120_000,
+        seq_gaps: 12,
+        rtt_samples: 100,
+        rtt_p50_us: 850,
+        rtt_max_us: 2_400,
+        delivery_excess_max_us: 1_300,
+        playout_us: 0,
+    }
+}
+
 /// A slave tracking with a three-joint arm.
 pub fn joint_command() -> JointCommand {
     JointCommand {
@@ -162,5 +182,6 @@ pub fn samples() -> Vec<(&'static str, Message)> {
         ("link_health_noisy", link_health_noisy().into()),
         ("joint_command", joint_command().into()),
         ("joint_command_hold", joint_command_hold().into()),
+        ("link_traffic_master", link_traffic_master().into()),
     ]
 }
