@@ -161,6 +161,7 @@ async fn run<const N: usize>(
             Device::Sim => "slave",
             Device::External => "slave or device",
         },
+        round_trips: Some(Arc::clone(&round_trips)),
     };
     let fin = st.run(spec, beat, control).await?;
     if let Some(path) = &cli.latency_samples {

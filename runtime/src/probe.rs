@@ -89,6 +89,19 @@ pub struct RoundTrips {
     send_times: SendTimes,
     last_ack: AtomicU64,
     measured: Measured<RoundTripSample>,
+    /// The round trips since the link-traffic report last took them.
+    window: Mutex<LatencyHistogram>,
+}
+
+/// The round trips of a window (see [`RoundTrips::take_window`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RoundTripWindow {
+    /// Round trips measured.
+    pub samples: u64,
+    /// Their median, ns (0 without any).
+    pub p50_ns: u64,
+    /// Their largest, ns (0 without any).
+    pub max_ns: u64,
 }
 
 /// The histogram of a summary and a preallocated store of samples (a full store drops).
@@ -135,6 +148,7 @@ impl RoundTrips {
             send_times: SendTimes::new(),
             last_ack: AtomicU64::new(0),
             measured: Measured::new(sample_capacity),
+            window: Mutex::new(LatencyHistogram::new()),
         }
     }
 
@@ -157,6 +171,28 @@ impl RoundTrips {
             setpoint_seq: ack,
             rtt_ns,
         });
+        if let Ok(mut w) = self.window.lock() {
+            w.record_ns(rtt_ns);
+        }
+    }
+
+    /// The round trips since the previous call (the link-traffic report's window), and a
+    /// fresh window.
+    pub fn take_window(&self) -> RoundTripWindow {
+        let Ok(mut w) = self.window.lock() else {
+            return RoundTripWindow::default();
+        };
+        let samples = w.count();
+        let p = w.percentiles();
+        w.reset();
+        if samples == 0 {
+            return RoundTripWindow::default();
+        }
+        RoundTripWindow {
+            samples,
+            p50_ns: (p.p50 * 1e3) as u64,
+            max_ns: ((p.max * 1e3) as u64).max((p.p50 * 1e3) as u64),
+        }
     }
 
     /// Percentiles of the round trips so far, us.

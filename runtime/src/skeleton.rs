@@ -48,8 +48,8 @@ use crate::recorder::{Recorder, RecorderHandle, RecorderReport, unix_time_ns};
 use crate::records::{self, RecordChannel, Rejected};
 use crate::rt::{LoopStats, PhaseShift, RtLoop, RtSettings, StopFlag, Tick, apply_rt_settings};
 use crate::station::{
-    BurstLog, LinkHealthReporter, LinkSummary, RxCounters, print_ignoring_broken_pipe,
-    spawn_recorder_feeder, stop_on_signals, write_json,
+    BurstLog, LinkHealthReporter, LinkSummary, RxCounters, TrafficSources,
+    print_ignoring_broken_pipe, spawn_recorder_feeder, stop_on_signals, write_json,
 };
 
 /// The control thread hands the link health to the heartbeat task every this many cycles.
@@ -357,6 +357,8 @@ pub struct ControlSpec {
     pub heartbeat_hz: f64,
     /// What the link-health notices call the peer, e.g. `"master"`.
     pub health_peer: &'static str,
+    /// The master's round-trip probe, for the link-traffic message (`None` on the slave).
+    pub round_trips: Option<Arc<crate::probe::RoundTrips>>,
 }
 
 fn state_index(s: TeleopState) -> u8 {
@@ -778,6 +780,10 @@ impl Station {
                     context: "declaring the heartbeat publisher".into(),
                     source: Some(e.into()),
                 })?;
+        let sources = TrafficSources {
+            rx: self.main_rx.clone(),
+            round_trips: spec.round_trips.clone(),
+        };
         let state_now = Arc::new(AtomicU8::new(0));
         let (hb_state, hb_stop, role) = (Arc::clone(&state_now), self.stop.clone(), self.role);
         let hb_period = Duration::from_secs_f64(1.0 / spec.heartbeat_hz);
@@ -789,7 +795,7 @@ impl Station {
                 seq += 1;
                 let snapshot = health_r.read();
                 if snapshot.is_published() {
-                    health.publish(&snapshot.value).await;
+                    health.publish(&snapshot.value, &sources).await;
                 }
                 let state = state_of(hb_state.load(Ordering::Relaxed));
                 let fault = beat.beat(state);

@@ -4,6 +4,7 @@
 //! the signal-driven stop, the recorder feeder thread and the summary's transition lines.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -316,6 +317,9 @@ pub struct RxCounters {
     pub last_seq: AtomicU64,
     /// Times the staleness filter took a steadily longer delay as the new normal.
     pub delay_rebaselines: AtomicU64,
+    /// Largest delivery excess since the link-traffic report last took it, ns (see
+    /// [`Self::take_window_delivery_excess_ns`]).
+    window_delivery_excess_ns: AtomicU64,
     rejected: [AtomicU64; RejectReason::ALL.len()],
 }
 
@@ -324,6 +328,14 @@ impl RxCounters {
     pub(crate) fn note_delivery_excess(&self, excess_ns: u64) {
         self.delivery_excess_ns
             .fetch_max(excess_ns, Ordering::Relaxed);
+        self.window_delivery_excess_ns
+            .fetch_max(excess_ns, Ordering::Relaxed);
+    }
+
+    /// The largest delivery excess since the previous call, ns, and a reset (the link-traffic
+    /// report's window; the control thread's [`Self::take_delivery_excess_ns`] is apart).
+    pub fn take_window_delivery_excess_ns(&self) -> u64 {
+        self.window_delivery_excess_ns.swap(0, Ordering::Relaxed)
     }
 
     /// The largest delivery excess since the previous call, ns, and a reset (lock-free: for
@@ -530,6 +542,51 @@ pub(crate) struct LinkHealthReporter {
     notice: NoiseNotice,
     start: Instant,
     publisher: Option<zenoh::pubsub::Publisher<'static>>,
+    traffic: Option<zenoh::pubsub::Publisher<'static>>,
+}
+
+/// Where the link-traffic message's figures come from (the receive side's counters and the
+/// master's round trips: the async side, never the control thread).
+#[derive(Default, Clone)]
+pub(crate) struct TrafficSources {
+    /// The counters of the input the station's link rule watches.
+    pub rx: Option<Arc<RxCounters>>,
+    /// The master's round-trip probe.
+    pub round_trips: Option<Arc<crate::probe::RoundTrips>>,
+}
+
+impl TrafficSources {
+    /// The link-traffic message `seq` from these sources and `snapshot` (the playout delay),
+    /// taking their windows.
+    fn take(
+        &self,
+        role: protocol::StationRole,
+        seq: u64,
+        sent_ns: u64,
+        snapshot: &LinkHealthSnapshot,
+    ) -> protocol::LinkTraffic {
+        let us = |ns: u64| u32::try_from(ns / 1_000).unwrap_or(u32::MAX);
+        let rtt = self
+            .round_trips
+            .as_ref()
+            .map(|r| r.take_window())
+            .unwrap_or_default();
+        let rx = self.rx.as_deref();
+        protocol::LinkTraffic {
+            role,
+            seq,
+            sent_ns,
+            rx: rx.map_or(0, |c| c.rx.load(Ordering::Relaxed)),
+            seq_gaps: rx.map_or(0, |c| c.seq_gaps.load(Ordering::Relaxed)),
+            rtt_samples: u32::try_from(rtt.samples).unwrap_or(u32::MAX),
+            rtt_p50_us: us(rtt.p50_ns),
+            rtt_max_us: us(rtt.max_ns).max(us(rtt.p50_ns)),
+            delivery_excess_max_us: rx.map_or(0, |c| us(c.take_window_delivery_excess_ns())),
+            playout_us: (snapshot.playout_s.max(0.0) * 1e6)
+                .round()
+                .min(f64::from(u32::MAX)) as u32,
+        }
+    }
 }
 
 impl LinkHealthReporter {
@@ -544,36 +601,59 @@ impl LinkHealthReporter {
             notice: NoiseNotice::default(),
             start: Instant::now(),
             publisher: None,
+            traffic: None,
         }
     }
 
-    /// A reporter that publishes on `teleop/<rig>/health/<role>` (drop congestion control,
-    /// the heartbeat's priority).
+    /// A reporter that publishes on `teleop/<rig>/health/<role>` and
+    /// `teleop/<rig>/traffic/<role>` (drop congestion control, the heartbeat's priority).
     pub async fn declare(
         session: &zenoh::Session,
         rig: &protocol::keys::Rig,
         role: protocol::StationRole,
         peer: &'static str,
     ) -> Result<Self, String> {
-        let key = protocol::keys::link_health(rig, role);
-        let publisher = session
-            .declare_publisher(key.clone())
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .priority(zenoh::qos::Priority::InteractiveHigh)
-            .await
-            .map_err(|e| format!("declaring publisher {key}: {e}"))?;
+        let declare = |key: String| async move {
+            session
+                .declare_publisher(key.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .priority(zenoh::qos::Priority::InteractiveHigh)
+                .await
+                .map_err(|e| format!("declaring publisher {key}: {e}"))
+        };
+        let publisher = declare(protocol::keys::link_health(rig, role)).await?;
+        let traffic = declare(protocol::keys::link_traffic(rig, role)).await?;
         Ok(Self {
             publisher: Some(publisher),
+            traffic: Some(traffic),
             ..Self::new(role, peer)
         })
     }
 
-    /// [`Self::report`], then puts the message (a failed put is dropped, like a heartbeat).
-    pub async fn publish(&mut self, snapshot: &LinkHealthSnapshot) {
-        let bytes = self.report(snapshot, crate::recorder::unix_time_ns());
-        if let (Some(bytes), Some(p)) = (bytes, &self.publisher) {
+    /// [`Self::report`] and [`Self::report_traffic`], then puts both messages (a failed put
+    /// is dropped, like a heartbeat).
+    pub async fn publish(&mut self, snapshot: &LinkHealthSnapshot, sources: &TrafficSources) {
+        let now = crate::recorder::unix_time_ns();
+        let health = self.report(snapshot, now);
+        let traffic = self.report_traffic(snapshot, sources, now);
+        if let (Some(bytes), Some(p)) = (health, &self.publisher) {
             let _ = p.put(bytes).await;
         }
+        if let (Some(bytes), Some(p)) = (traffic, &self.traffic) {
+            let _ = p.put(bytes).await;
+        }
+    }
+
+    /// The encoded link-traffic message (the same `seq` as the link health just reported),
+    /// its windows taken from `sources`.
+    pub fn report_traffic(
+        &mut self,
+        snapshot: &LinkHealthSnapshot,
+        sources: &TrafficSources,
+        sent_ns: u64,
+    ) -> Option<Vec<u8>> {
+        let msg = sources.take(self.role, self.seq, sent_ns, snapshot);
+        protocol::encode_to_vec(&protocol::Message::LinkTraffic(msg)).ok()
     }
 
     /// Logs a notice if the noise state changed, and returns the encoded message to put.
@@ -628,6 +708,55 @@ pub(crate) fn write_link_rule(text: &mut String, stats: &LinkRuleStats, peer: &s
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn link_traffic_takes_its_windows_and_keeps_the_totals() {
+        let rx = Arc::new(RxCounters::default());
+        let rtt = Arc::new(crate::probe::RoundTrips::new(0));
+        let sources = TrafficSources {
+            rx: Some(Arc::clone(&rx)),
+            round_trips: Some(Arc::clone(&rtt)),
+        };
+        rx.rx.store(990, Ordering::Relaxed);
+        rx.seq_gaps.store(10, Ordering::Relaxed);
+        rx.note_delivery_excess(3_000_000);
+        rx.note_delivery_excess(1_000_000);
+        // Round trips of 1, 2 and 9 ms (setpoints 1-3 sent at 0).
+        for (seq, ms) in [(1, 1), (2, 2), (3, 9)] {
+            rtt.sent(seq, 0);
+            rtt.acked(seq, ms * 1_000_000);
+        }
+        let snap = LinkHealthSnapshot {
+            playout_s: 0.0045,
+            ..LinkHealthSnapshot::default()
+        };
+        let mut reporter = LinkHealthReporter::new(protocol::StationRole::Master, "slave");
+        let health = reporter.report(&snap, 7).expect("encodes");
+        assert!(matches!(
+            protocol::decode(&health),
+            Ok(protocol::Message::LinkHealth(_))
+        ));
+        let bytes = reporter
+            .report_traffic(&snap, &sources, 7)
+            .expect("encodes");
+        let Ok(protocol::Message::LinkTraffic(t)) = protocol::decode(&bytes) else {
+            panic!("not a link traffic message");
+        };
+        assert_eq!((t.seq, t.sent_ns, t.rx, t.seq_gaps), (1, 7, 990, 10));
+        assert_eq!(t.rtt_samples, 3);
+        assert!((1_900..=2_100).contains(&t.rtt_p50_us), "{t:?}");
+        assert!((8_900..=9_100).contains(&t.rtt_max_us), "{t:?}");
+        assert_eq!(t.delivery_excess_max_us, 3_000);
+        assert_eq!(t.playout_us, 4_500);
+        // The next window is empty; the totals stay; the control thread's excess is apart.
+        let t2 = sources.take(protocol::StationRole::Master, 2, 8, &snap);
+        assert_eq!((t2.rtt_samples, t2.rtt_p50_us, t2.rtt_max_us), (0, 0, 0));
+        assert_eq!((t2.rx, t2.delivery_excess_max_us), (990, 0));
+        assert_eq!(rx.take_delivery_excess_ns(), 3_000_000);
+        // A station without sources (the slave has no round trips) sends zeros.
+        let none = TrafficSources::default().take(protocol::StationRole::Slave, 1, 0, &snap);
+        assert_eq!((none.rx, none.rtt_samples, none.playout_us), (0, 0, 4_500));
+    }
 
     #[test]
     fn the_feeder_drains_everything_queued_before_the_stop() {

@@ -156,6 +156,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         duration_s: duration,
         heartbeat_hz: config.heartbeat_hz,
         health_peer: "master",
+        round_trips: None,
     };
     let fin = st.run(spec, (), control).await?;
     if let Some(path) = &cli.latency_samples {

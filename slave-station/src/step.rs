@@ -171,9 +171,13 @@ impl ControlStep for SlaveControl {
 
     fn link_health(&self) -> LinkHealthSnapshot {
         let h = &self.core.hold.counts;
-        self.core
-            .link()
-            .snapshot(h.entries, h.entries_without_link_fault)
+        LinkHealthSnapshot {
+            playout_s: self.playout.delay_s(),
+            ..self
+                .core
+                .link()
+                .snapshot(h.entries, h.entries_without_link_fault)
+        }
     }
 }
 

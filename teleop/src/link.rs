@@ -670,6 +670,9 @@ pub struct LinkHealthSnapshot {
     pub hold_entries_without_link_fault: u64,
     /// Gaps coasted without a HOLD.
     pub gaps_coasted: u64,
+    /// The playout delay in force, s (the slave's; 0 without a playout buffer). Not part
+    /// of [`protocol::LinkHealth`]: it goes out in the station's `LinkTraffic`.
+    pub playout_s: f64,
 }
 
 fn us(s: f64) -> u32 {
@@ -725,6 +728,7 @@ impl LinkMonitor {
             hold_entries,
             hold_entries_without_link_fault: hold_without_link_fault,
             gaps_coasted: self.stats.gaps_coasted,
+            playout_s: 0.0,
         }
     }
 }

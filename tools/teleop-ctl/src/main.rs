@@ -22,6 +22,13 @@
 //! `watch` also shows each station's [`LinkHealth`] (`teleop/<rig>/health/<role>`): the HOLD
 //! budget in force and the timing noise measured on its host, and one `health` line each time
 //! a station's host becomes too noisy for the configured budget or quiet again.
+//!
+//! and, on each status line, the link's traffic as the stations measure it ([`LinkTraffic`],
+//! `teleop/<rig>/traffic/<role>`): the round trip the master measures (setpoint -> the slave
+//! state acknowledging it; the one-way delay estimate is half of it, the hosts' clocks need
+//! not agree), each station's loss over the last status period (sequence numbers missing
+//! among the peer's messages), the largest delivery excess (jitter) and the slave's playout
+//! delay.
 
 use std::io::Write as _;
 use std::time::{Duration, Instant};
@@ -30,8 +37,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use protocol::keys::{self, Rig};
 use protocol::{
-    Heartbeat, LinkHealth, Message, NullSpaceLaw, OperatorCommand, SlaveState, StationRole,
-    decode_as, encode_to_vec,
+    Heartbeat, LinkHealth, LinkTraffic, Message, NullSpaceLaw, OperatorCommand, SlaveState,
+    StationRole, decode_as, encode_to_vec,
 };
 use station_runtime::net::{NetArgs, Transport};
 use station_runtime::station::init_tracing;
@@ -369,6 +376,96 @@ fn health_fields(health: &LinkHealth, stale: bool, counters: bool) -> String {
     out
 }
 
+/// One station's link traffic as `watch` shows it: the newest message, and what the messages
+/// since the previous status line said.
+#[derive(Debug, Default, Clone, Copy)]
+struct TrafficView {
+    latest: Option<(Instant, LinkTraffic)>,
+    /// (rx, seq_gaps) at the previous status line.
+    mark: Option<(u64, u64)>,
+    /// Round trips, their largest and the largest delivery excess since then, us.
+    rtt_samples: u64,
+    rtt_max_us: u32,
+    excess_max_us: u32,
+}
+
+impl TrafficView {
+    fn update(&mut self, at: Instant, t: LinkTraffic) {
+        // A restarted station counts from 0 again: the mark goes with the old counts.
+        if self
+            .mark
+            .is_some_and(|(rx, gaps)| t.rx < rx || t.seq_gaps < gaps)
+        {
+            self.mark = None;
+        }
+        self.rtt_samples += u64::from(t.rtt_samples);
+        self.rtt_max_us = self.rtt_max_us.max(t.rtt_max_us);
+        self.excess_max_us = self.excess_max_us.max(t.delivery_excess_max_us);
+        self.latest = Some((at, t));
+    }
+
+    /// Starts the next status period.
+    fn mark(&mut self) {
+        if let Some((_, t)) = self.latest {
+            self.mark = Some((t.rx, t.seq_gaps));
+        }
+        self.rtt_samples = 0;
+        self.rtt_max_us = 0;
+        self.excess_max_us = 0;
+    }
+
+    /// The status line's fields (nothing before the first message).
+    fn fields(&self, stale: bool) -> String {
+        let Some((_, t)) = self.latest else {
+            return String::new();
+        };
+        let role = t.role;
+        let mut out = String::new();
+        if role == StationRole::Master {
+            if self.rtt_samples > 0 {
+                out.push_str(&format!(
+                    "  rtt {} ms (max {} ms, {} round trips; one-way ~{} ms)",
+                    ms(t.rtt_p50_us),
+                    ms(self.rtt_max_us),
+                    self.rtt_samples,
+                    ms(t.rtt_p50_us / 2),
+                ));
+            } else {
+                out.push_str("  rtt - (no round trip)");
+            }
+        }
+        let loss = match self.mark {
+            Some((rx, gaps)) => {
+                let (got, lost) = (t.rx - rx, t.seq_gaps - gaps);
+                let total = got + lost;
+                if total == 0 {
+                    format!("- (0 of 0{})", if stale { ", stale" } else { "" })
+                } else {
+                    format!(
+                        "{:.1} % ({lost} of {total}{})",
+                        100.0 * lost as f64 / total as f64,
+                        if stale { ", stale" } else { "" }
+                    )
+                }
+            }
+            None => format!(
+                "{:.1} % since start ({} of {})",
+                100.0 * t.seq_gaps as f64 / (t.rx + t.seq_gaps).max(1) as f64,
+                t.seq_gaps,
+                t.rx + t.seq_gaps
+            ),
+        };
+        out.push_str(&format!(
+            "  {role}_rx_loss {loss}  {role}_jitter_max {} ms",
+            ms(self.excess_max_us)
+        ));
+        if role == StationRole::Slave {
+            out.push_str(&format!("  slave_playout {} ms", ms(t.playout_us)));
+        }
+        out
+    }
+}
+
 /// What `watch` knows about the rig.
 #[derive(Debug, Default)]
 struct View {
@@ -377,6 +474,8 @@ struct View {
     slave_state: Option<(Instant, SlaveState)>,
     master_health: Option<(Instant, LinkHealth)>,
     slave_health: Option<(Instant, LinkHealth)>,
+    master_traffic: TrafficView,
+    slave_traffic: TrafficView,
     rejected: u64,
 }
 
@@ -397,6 +496,20 @@ impl View {
             StationRole::Master => &mut self.master_health,
             StationRole::Slave => &mut self.slave_health,
         }
+    }
+
+    /// Takes a station's new link traffic.
+    fn update_traffic(&mut self, at: Instant, traffic: LinkTraffic) {
+        match traffic.role {
+            StationRole::Master => self.master_traffic.update(at, traffic),
+            StationRole::Slave => self.slave_traffic.update(at, traffic),
+        }
+    }
+
+    /// Starts the next status period of both stations' traffic.
+    fn mark_traffic(&mut self) {
+        self.master_traffic.mark();
+        self.slave_traffic.mark();
     }
 
     /// Takes a station's new link health; returns the `health` notice to print, if any.
@@ -430,11 +543,17 @@ impl View {
             (false, false) => "down",
         };
         let seq = |x: Option<u64>| x.map_or("-".to_owned(), |v| v.to_string());
-        let health: String = [self.master_health, self.slave_health]
+        let mut health: String = [self.master_health, self.slave_health]
             .iter()
             .flatten()
             .map(|(at, h)| health_fields(h, !fresh(*at, HEALTH_STALE), counters))
             .collect();
+        if counters {
+            for t in [&self.master_traffic, &self.slave_traffic] {
+                let stale = t.latest.is_some_and(|(at, _)| !fresh(at, HEALTH_STALE));
+                health.push_str(&t.fields(stale));
+            }
+        }
         format!(
             "{t_s:9.3} s  {why:6}  master {}{}  slave {}{}  link {link}  slave_state_seq {}  \
              applied_setpoint_seq {}  master_hb_seq {}  slave_hb_seq {}{}{health}",
@@ -467,6 +586,7 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
     let master_hb_sub = declare(keys::master_heartbeat(rig)).await?;
     let slave_hb_sub = declare(keys::slave_heartbeat(rig)).await?;
     let health_sub = declare(keys::link_health_any(rig)).await?;
+    let traffic_sub = declare(keys::link_traffic_any(rig)).await?;
     let start = Instant::now();
     let end = duration.map(|d| start + Duration::from_secs_f64(d));
     let mut view = View::default();
@@ -477,11 +597,12 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
     // Stdout closed (e.g. `| head`): stop quietly.
     let mut print = |line: String| writeln!(out, "{line}").and_then(|()| out.flush()).is_ok();
     if !print(format!(
-        "watching rig {rig}: {}, {}, {}, {}",
+        "watching rig {rig}: {}, {}, {}, {}, {}",
         keys::slave_state(rig),
         keys::master_heartbeat(rig),
         keys::slave_heartbeat(rig),
-        keys::link_health_any(rig)
+        keys::link_health_any(rig),
+        keys::link_traffic_any(rig)
     )) {
         return Ok(());
     }
@@ -526,6 +647,17 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
                 }
                 false
             }
+            s = traffic_sub.recv_async() => {
+                let s = s.map_err(|e| anyhow::anyhow!("{e}")).context("link traffic subscriber closed")?;
+                match decode_as::<LinkTraffic>(&s.payload().to_bytes()) {
+                    // The role in the message must be the one of its key.
+                    Ok(t) if s.key_expr().as_str() == keys::link_traffic(rig, t.role) => {
+                        view.update_traffic(Instant::now(), t);
+                    }
+                    _ => view.rejected += 1,
+                }
+                false
+            }
             _ = second.tick() => true,
             _ = tokio::time::sleep(until_end) => break,
             _ = tokio::signal::ctrl_c() => break,
@@ -542,7 +674,9 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
             shown = states;
             Some(view.line(t_s, now, "change", false))
         } else if periodic {
-            Some(view.line(t_s, now, "status", true))
+            let line = view.line(t_s, now, "status", true);
+            view.mark_traffic();
+            Some(line)
         } else {
             None
         };
@@ -562,7 +696,7 @@ async fn watch(session: &zenoh::Session, rig: &Rig, duration: Option<f64>) -> Re
 mod tests {
     use super::{Cli, View, budget_ms, health_fields, health_notice, ms};
     use clap::CommandFactory;
-    use protocol::{LinkHealth, StationRole};
+    use protocol::{LinkHealth, LinkTraffic, StationRole};
     use std::time::{Duration, Instant};
 
     /// A quiet slave: the configured 20 ms budget, at most 100 ms.
@@ -726,6 +860,88 @@ mod tests {
         let change = view.line(1.5, t0 + Duration::from_secs(1), "change", false);
         assert!(!change.contains("hold_entries"), "{change}");
         assert!(change.contains("(quiet, stale)"), "{change}");
+    }
+
+    fn traffic(role: StationRole, rx: u64, seq_gaps: u64) -> LinkTraffic {
+        LinkTraffic {
+            role,
+            seq: 1,
+            sent_ns: 1_700_000_000_000_000_000,
+            rx,
+            seq_gaps,
+            rtt_samples: 0,
+            rtt_p50_us: 0,
+            rtt_max_us: 0,
+            delivery_excess_max_us: 0,
+            playout_us: 0,
+        }
+    }
+
+    #[test]
+    fn status_lines_show_round_trip_loss_jitter_and_playout_per_period() {
+        let t0 = Instant::now();
+        let mut view = View::default();
+        // Nothing before the first message.
+        assert!(!view.line(0.5, t0, "status", true).contains("rtt"));
+        view.update_traffic(
+            t0,
+            LinkTraffic {
+                rtt_samples: 100,
+                rtt_p50_us: 1_200,
+                rtt_max_us: 4_000,
+                delivery_excess_max_us: 900,
+                ..traffic(StationRole::Master, 990, 10)
+            },
+        );
+        view.update_traffic(
+            t0,
+            LinkTraffic {
+                rtt_samples: 100,
+                rtt_p50_us: 1_300,
+                rtt_max_us: 2_500,
+                ..traffic(StationRole::Master, 1_090, 10)
+            },
+        );
+        view.update_traffic(
+            t0,
+            LinkTraffic {
+                delivery_excess_max_us: 7_300,
+                playout_us: 8_000,
+                ..traffic(StationRole::Slave, 2_000, 0)
+            },
+        );
+        let line = view.line(1.0, t0, "status", true);
+        assert!(
+            line.ends_with(
+                "  rtt 1.3 ms (max 4.0 ms, 200 round trips; one-way ~0.7 ms)  master_rx_loss \
+                 0.9 % since start (10 of 1100)  master_jitter_max 0.9 ms  slave_rx_loss 0.0 % \
+                 since start (0 of 2000)  slave_jitter_max 7.3 ms  slave_playout 8.0 ms"
+            ),
+            "{line}"
+        );
+        // The next period: 50 lost of 1000 on the slave, no round trip on the master.
+        view.mark_traffic();
+        view.update_traffic(t0, traffic(StationRole::Slave, 2_950, 50));
+        view.update_traffic(t0, traffic(StationRole::Master, 1_090, 10));
+        let line = view.line(2.0, t0 + Duration::from_millis(100), "status", true);
+        assert!(
+            line.contains("  rtt - (no round trip)  master_rx_loss - (0 of 0)"),
+            "{line}"
+        );
+        assert!(
+            line.contains("  slave_rx_loss 5.0 % (50 of 1000)  slave_jitter_max 0.0 ms"),
+            "{line}"
+        );
+        // A restarted slave counts from 0: its loss is since its start again.
+        view.mark_traffic();
+        view.update_traffic(t0, traffic(StationRole::Slave, 100, 1));
+        let line = view.line(3.0, t0 + Duration::from_secs(3), "status", true);
+        assert!(
+            line.contains("slave_rx_loss 1.0 % since start (1 of 101)"),
+            "{line}"
+        );
+        // A change line carries none of it.
+        assert!(!view.line(3.0, t0, "change", false).contains("rx_loss"));
     }
 
     /// clap's own consistency checks (duplicate flags, bad groups), which release builds skip.
