@@ -303,6 +303,10 @@ pub fn validate_shared_settings(s: &SharedSettings<'_>) -> Result<(), ConfigErro
     })
 }
 
+/// How far back a reordered message still fills its gap, sequence numbers (256 ms of a
+/// 1 kHz sender); a message further back than that comes from a restarted sender.
+pub const SEQ_WINDOW: u64 = 256;
+
 /// Receive-side counters of one topic (lock-free, shared with the subscriber callback).
 #[derive(Debug, Default)]
 pub struct RxCounters {
@@ -311,10 +315,17 @@ pub struct RxCounters {
     pub delivery_excess_ns: AtomicU64,
     /// Valid messages.
     pub rx: AtomicU64,
-    /// Gaps in the sender's sequence numbers (messages lost or reordered), summed.
+    /// Sequence numbers of the sender's skipped and not arrived (yet): lost on the way. A
+    /// message reordered on the way fills the gap it left when it comes (within the newest
+    /// [`SEQ_WINDOW`]); a duplicate counts nothing.
     pub seq_gaps: AtomicU64,
     /// Last sequence number seen.
     pub last_seq: AtomicU64,
+    /// The newest sequence number seen (0: none yet).
+    max_seq: AtomicU64,
+    /// Which of the [`SEQ_WINDOW`] sequence numbers up to `max_seq` arrived, a bit each by
+    /// `seq % SEQ_WINDOW` (written by the one subscriber callback only).
+    seen: [AtomicU64; (SEQ_WINDOW / 64) as usize],
     /// Times the staleness filter took a steadily longer delay as the new normal.
     pub delay_rebaselines: AtomicU64,
     /// Largest delivery excess since the link-traffic report last took it, ns (see
@@ -354,14 +365,46 @@ impl RxCounters {
         self.rejected[why.index()].fetch_add(1, Ordering::Relaxed);
     }
 
-    /// Counts a valid message with sequence number `seq` (gaps are counted when `seq` jumps
-    /// forward by more than one; a restart of the sender, `seq` going back, is not a gap).
+    /// Counts a valid message with sequence number `seq` (from the one subscriber callback):
+    /// a jump forward by more than one opens gaps, a late message within [`SEQ_WINDOW`]
+    /// fills its own, a duplicate counts nothing, and a restart of the sender (`seq` further
+    /// back than the window) starts afresh without a gap.
     pub fn accept(&self, seq: u64) {
         self.rx.fetch_add(1, Ordering::Relaxed);
-        let last = self.last_seq.swap(seq, Ordering::Relaxed);
-        if last != 0 && seq > last + 1 {
-            self.seq_gaps.fetch_add(seq - last - 1, Ordering::Relaxed);
+        self.last_seq.store(seq, Ordering::Relaxed);
+        let max = self.max_seq.load(Ordering::Relaxed);
+        if max == 0 || seq.saturating_add(SEQ_WINDOW) <= max {
+            for w in &self.seen {
+                w.store(0, Ordering::Relaxed);
+            }
+            self.max_seq.store(seq, Ordering::Relaxed);
+            self.mark_seen(seq, true);
+        } else if seq > max {
+            self.seq_gaps.fetch_add(seq - max - 1, Ordering::Relaxed);
+            for skipped in (max + 1)..seq.min(max + 1 + SEQ_WINDOW) {
+                self.mark_seen(skipped, false);
+            }
+            self.mark_seen(seq, true);
+            self.max_seq.store(seq, Ordering::Relaxed);
+        } else if !self.mark_seen(seq, true) {
+            // Late, not seen before: the gap it left is filled.
+            let _ = self
+                .seq_gaps
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |g| g.checked_sub(1));
         }
+    }
+
+    /// Sets (`seen`) or clears the window's bit of `seq`; returns whether it was set.
+    fn mark_seen(&self, seq: u64, seen: bool) -> bool {
+        let bit = seq % SEQ_WINDOW;
+        let word = &self.seen[(bit / 64) as usize];
+        let mask = 1u64 << (bit % 64);
+        let before = if seen {
+            word.fetch_or(mask, Ordering::Relaxed)
+        } else {
+            word.fetch_and(!mask, Ordering::Relaxed)
+        };
+        before & mask != 0
     }
 
     /// Rejections by reason (only non-zero ones).
@@ -883,8 +926,22 @@ mod tests {
         c.accept(1);
         c.accept(2);
         c.accept(5);
-        c.accept(1); // sender restarted: not a gap
+        c.accept(5); // a duplicate: nothing
         assert_eq!(c.seq_gaps.load(Ordering::Relaxed), 2);
+        c.accept(3); // late: fills its gap
+        assert_eq!(c.seq_gaps.load(Ordering::Relaxed), 1);
+        c.accept(3); // and again: a duplicate
+        c.accept(1000);
+        assert_eq!(c.seq_gaps.load(Ordering::Relaxed), 995);
+        // Reordered on the way (1002 before 1001): no gap left.
+        for seq in [1002, 1001, 1003] {
+            c.accept(seq);
+        }
+        assert_eq!(c.seq_gaps.load(Ordering::Relaxed), 995);
+        c.accept(1); // sender restarted (far back): not a gap, a fresh start
+        c.accept(2);
+        assert_eq!(c.seq_gaps.load(Ordering::Relaxed), 995);
+        assert_eq!(c.rx.load(Ordering::Relaxed), 12);
         c.reject(RejectReason::WrongVersion);
         c.reject(RejectReason::Malformed);
         c.reject(RejectReason::Malformed);

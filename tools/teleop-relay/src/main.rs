@@ -217,6 +217,28 @@ fn profile(cli: &Cli) -> Result<Profile> {
         p.outages.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     }
     p.validate().context("the flags")?;
+    // The flags on a perfect link: say what they made of it, not "a perfect link".
+    if cli.profile.is_none() && cli.preset.is_none() {
+        let mut made = Vec::new();
+        if let Some(d) = cli.delay_ms {
+            made.push(format!("delay {d} ms"));
+        }
+        if let Some(j) = cli.jitter_ms {
+            made.push(format!("jitter {j} ms"));
+        }
+        if let Some(l) = cli.loss {
+            made.push(format!("loss {} %", l * 100.0));
+        }
+        if let Some(m) = cli.rate_mbit_s {
+            made.push(format!("rate {m} Mbit/s"));
+        }
+        if let (Some(at), Some(len)) = (cli.cut_at_s, cli.cut_for_s) {
+            made.push(format!("a cut at {at} s for {len} s"));
+        }
+        if !made.is_empty() {
+            p.description = format!("from the flags: {}", made.join(", "));
+        }
+    }
     if let Some(seed) = cli.seed {
         p.seed = Some(seed);
     }
