@@ -133,6 +133,32 @@ fn first_after(changes: &[Change], t: u64, to: &[State]) -> Option<u64> {
         .map(|c| c.unix_ns)
 }
 
+/// For each arrival (in time order), the fastest time on the way, ms, of the arrivals in the
+/// `horizon_ns` after it (itself when there is none): what the link delivered right after.
+fn fastest_transit_after_ms(arrivals: &[recording::Arrival], horizon_ns: u64) -> Vec<f64> {
+    let transit = |a: &recording::Arrival| a.unix_ns.saturating_sub(a.sent_ns) as f64 * 1e-6;
+    // A monotonic queue from the end: indices of increasing transit.
+    let mut out = vec![0.0; arrivals.len()];
+    let mut queue: std::collections::VecDeque<usize> = std::collections::VecDeque::new();
+    for i in (0..arrivals.len()).rev() {
+        let limit = arrivals[i].unix_ns.saturating_add(horizon_ns);
+        while queue.back().is_some_and(|&j| arrivals[j].unix_ns > limit) {
+            queue.pop_back();
+        }
+        out[i] = queue
+            .back()
+            .map_or(transit(&arrivals[i]), |&j| transit(&arrivals[j]));
+        while queue
+            .front()
+            .is_some_and(|&j| transit(&arrivals[j]) >= transit(&arrivals[i]))
+        {
+            queue.pop_front();
+        }
+        queue.push_front(i);
+    }
+    out
+}
+
 /// The slave's HOLD budget in force at `t` (its last cycle before), ms.
 fn budget_at(cycles: &[SlaveCycle], t: u64) -> f64 {
     cycles
@@ -416,7 +442,8 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
     // on the way when the master stopped): the lost ones were lost on the link.
     let counted = (start, end.saturating_sub(1_000_000_000));
     m.messages = messages(&sent, &arrivals, &slaves, counted);
-    for a in &arrivals {
+    let fastest_after = fastest_transit_after_ms(&arrivals, 1_000_000_000);
+    for (a, fastest_after_ms) in arrivals.iter().zip(fastest_after) {
         let transit = a.unix_ns.saturating_sub(a.sent_ns) as f64 * 1e-6;
         m.transit_ms_max = m.transit_ms_max.max(transit);
         if !matches!(
@@ -429,7 +456,12 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
         let link_ms = (0..=10)
             .map(|k| s.delay_ms_at(sent_s - 0.1 * f64::from(k)))
             .fold(0.0, f64::max);
-        if transit > link_ms + jitter_ms + STALE_MS + HOST_MS {
+        // Stale: later than the link's model allows, and later than the link delivered in
+        // the second that followed (a backlog is followed by fresh setpoints; a link that is
+        // steadily that slow, e.g. TCP stalling behind losses all the time, is not, and the
+        // gate rightly takes it as the new normal).
+        let bound = STALE_MS + HOST_MS;
+        if transit > link_ms + jitter_ms + bound && transit > fastest_after_ms + bound {
             m.stale_applied += 1;
         }
     }
@@ -755,6 +787,42 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn the_fastest_delivery_after_sees_a_backlog_followed_by_fresh_setpoints() {
+        let at = |t_ms: u64, transit_ms: u64| recording::Arrival {
+            unix_ns: t_ms * MS,
+            seq: t_ms,
+            sent_ns: (t_ms - transit_ms) * MS,
+        };
+        // A backlog of 200 ms flushed at 1000 ms, fresh ones after; then 200 ms steadily.
+        let mut arrivals = vec![at(1000, 200), at(1000, 150), at(1001, 100), at(1002, 1)];
+        arrivals.extend((1003..1500).map(|t| at(t, 1)));
+        arrivals.extend((3000..4200).map(|t| at(t, 200)));
+        let after = fastest_transit_after_ms(&arrivals, 1_000 * MS);
+        assert_eq!(after[0], 1.0);
+        assert_eq!(after[1], 1.0);
+        assert_eq!(after[2], 1.0);
+        // In the steady stretch, 200 ms was the fastest after.
+        let steady = arrivals.len() - 600;
+        assert_eq!(after[steady], 200.0);
+        // The last one has nothing after it: itself.
+        assert_eq!(after[arrivals.len() - 1], 200.0);
+        // Brute force agrees everywhere.
+        for (i, a) in arrivals.iter().enumerate() {
+            let brute = arrivals[i + 1..]
+                .iter()
+                .take_while(|b| b.unix_ns <= a.unix_ns + 1_000 * MS)
+                .map(|b| (b.unix_ns - b.sent_ns) as f64 * 1e-6)
+                .fold(f64::INFINITY, f64::min);
+            let want = if brute.is_finite() {
+                brute
+            } else {
+                (a.unix_ns - a.sent_ns) as f64 * 1e-6
+            };
+            assert_eq!(after[i], want, "at {i}");
+        }
+    }
 
     #[test]
     fn a_stall_is_the_late_cycle_or_the_gap_before_a_skipped_one() {

@@ -211,13 +211,57 @@ fn messages(path: &Path, mut each: impl FnMut(&str, u64, &[u8]) -> Result<()>) -
     Ok(true)
 }
 
-/// The offset that puts a station's `t_s` on the UNIX axis: the smallest `log - t_s`.
+/// The offset that puts a station's `t_s` (or an arrival stamp) on the UNIX axis: the
+/// smallest `log - t`.
 fn offset_ns(pairs: &[(u64, f64)]) -> i128 {
     pairs
         .iter()
         .map(|&(log, t)| i128::from(log) - (t * 1e9) as i128)
         .min()
         .unwrap_or(0)
+}
+
+/// The offset that puts a station's `t_s` on the UNIX axis, second by second: the smallest
+/// `log - t_s` of the records within a second of it. A station's `t_s` counts its loop's
+/// periods, and a phase-locked loop (the slave's) moves its schedule by a few ms over a run
+/// (`loop.phase_shift_ns`, -19 ms in 27 s seen): one offset for the whole run put its late
+/// transitions that far off, before the fault that caused them.
+struct LocalOffsets {
+    /// Per whole second of `t_s` from 0: the smallest `log - t_s` of its records.
+    per_second: Vec<Option<i128>>,
+    whole_run: i128,
+}
+
+impl LocalOffsets {
+    fn new(pairs: &[(u64, f64)]) -> Self {
+        let seconds = pairs
+            .iter()
+            .map(|p| p.1.max(0.0) as usize + 1)
+            .max()
+            .unwrap_or(0)
+            .min(1 << 20);
+        let mut per_second: Vec<Option<i128>> = vec![None; seconds];
+        for &(log, t) in pairs {
+            let o = i128::from(log) - (t * 1e9) as i128;
+            if let Some(slot) = per_second.get_mut(t.max(0.0) as usize) {
+                *slot = Some(slot.map_or(o, |x: i128| x.min(o)));
+            }
+        }
+        Self {
+            per_second,
+            whole_run: offset_ns(pairs),
+        }
+    }
+
+    /// The offset for a record at `t_s`: the smallest of its second and the two beside it
+    /// (the whole run's where those hold no record).
+    fn at(&self, t_s: f64) -> i128 {
+        let k = t_s.max(0.0) as usize;
+        (k.saturating_sub(1)..=k + 1)
+            .filter_map(|i| self.per_second.get(i).copied().flatten())
+            .min()
+            .unwrap_or(self.whole_run)
+    }
 }
 
 fn on_axis(offset: i128, t_s: f64) -> u64 {
@@ -249,16 +293,16 @@ fn place<I: Cycle, C>(
     make: impl Fn(u64, I) -> C,
 ) -> (Vec<C>, Vec<Change>) {
     let pairs: Vec<(u64, f64)> = internal.iter().map(|(l, i)| (*l, i.t_s())).collect();
-    let offset = offset_ns(&pairs);
+    let offsets = LocalOffsets::new(&pairs);
     internal.sort_by(|a, b| a.1.t_s().total_cmp(&b.1.t_s()));
     let cycles = internal
         .into_iter()
-        .map(|(_, i)| make(on_axis(offset, i.t_s()), i))
+        .map(|(_, i)| make(on_axis(offsets.at(i.t_s()), i.t_s()), i))
         .collect();
     let mut changes: Vec<Change> = transitions
         .into_iter()
         .map(|t| Change {
-            unix_ns: on_axis(offset, t.t_s),
+            unix_ns: on_axis(offsets.at(t.t_s), t.t_s),
             to: State::parse(&t.to),
         })
         .collect();
@@ -343,4 +387,36 @@ pub fn read_master(path: &Path) -> Result<MasterRecording> {
     });
     rec.sent.sort_by_key(|s| s.sent_ns);
     Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn local_offsets_follow_a_schedule_that_moves() {
+        // A loop whose schedule moves 1 ms earlier per second (a phase lock): its records are
+        // logged 0.1 ms after they ran.
+        let ran = |t: f64| (1e18 + t * 1e9 - (t.floor() * 1e6)) as u64;
+        let pairs: Vec<(u64, f64)> = (0..20_000)
+            .map(|k| {
+                let t = f64::from(k) * 1e-3;
+                (ran(t) + 100_000, t)
+            })
+            .collect();
+        let local = LocalOffsets::new(&pairs);
+        for t in [0.5, 5.5, 19.5] {
+            let placed = on_axis(local.at(t), t);
+            let err_ms = (placed as f64 - ran(t) as f64) * 1e-6;
+            // Within the second beside it (1 ms) plus the logging lag; the whole run's offset
+            // would be 19 ms off at the end.
+            assert!(err_ms.abs() <= 1.2, "at {t} s: {err_ms} ms");
+        }
+        // The whole run's smallest offset is the last second's: the start came out 19 ms
+        // early.
+        let whole = on_axis(offset_ns(&pairs), 0.5);
+        assert!((ran(0.5) as f64 - whole as f64) * 1e-6 > 15.0);
+        // No records: the whole run's offset.
+        assert_eq!(LocalOffsets::new(&[]).at(3.0), 0);
+    }
 }

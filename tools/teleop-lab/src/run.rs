@@ -227,6 +227,9 @@ pub fn run(s: &Scenario, dir: &Path) -> Result<RunFiles> {
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
+        // The time before the action: the fault may act before its command returns (the
+        // relay cuts, then answers), and a HOLD must never seem to come before its fault.
+        let acted = unix_ns();
         match action {
             Action::Relay(cmd) => w.relay(&cmd)?,
             Action::Signal(who, sig) => {
@@ -256,7 +259,7 @@ pub fn run(s: &Scenario, dir: &Path) -> Result<RunFiles> {
                 ));
             }
         }
-        done.push((fault, unix_ns()));
+        done.push((fault, acted));
     }
     let applied = s
         .faults
