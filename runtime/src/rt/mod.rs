@@ -409,20 +409,33 @@ mod tests {
     #[test]
     fn requested_shifts_move_the_deadlines_and_are_not_overruns() {
         // 1 kHz; ticks 2..6 ask for +100 us each, ticks 8..12 for -100 us each (within the
-        // quarter-period clamp), tick 14 for -10 ms (clamped to -250 us). A real overrun or a
-        // late tick (a stall of the test machine) legitimately changes what is applied (no
-        // shift after an overrun, a negative shift limited so the next deadline is not in the
-        // past), so the behaviour is only defined for a run whose ticks were all on time: the
-        // 20 ms run is repeated until one is (on a host under noisy-host --profile noisy about
-        // one run in two is; 200 tries, at most ~4 s, make a miss practically impossible
-        // unless no 20 ms window of the host is quiet, and then it says so).
-        let run = || {
+        // quarter-period clamp), tick 14 for -10 ms (clamped to -250 us). What a stall of the
+        // test machine changes is defined too, and checked: after an overrun no shift is
+        // applied (the next deadlines are whole periods on), and a late tick may have its
+        // negative shift limited so that the next deadline is not in the past (such a tick,
+        // over 0.7 ms late, is left out of the exact check). Whatever the host did, the
+        // shifts applied sum to `phase_shift_ns`. The runs repeat (up to 200 x 20 ms) until
+        // each kind of shift (none, +, -, clamped) was seen on a tick on time: one good tick
+        // of each, not a whole quiet run, so a noisy host passes too.
+        const P: i64 = 1_000_000;
+        let want = |cycle: u64| match cycle {
+            2..6 => 100_000,
+            8..12 => -100_000,
+            14 => -250_000,
+            _ => 0,
+        };
+        let kind = |s: i64| match s {
+            0 => 0,
+            100_000 => 1,
+            -100_000 => 2,
+            _ => 3,
+        };
+        let mut seen = [false; 4];
+        for _ in 0..200 {
             let mut rt = RtLoop::new(1_000).unwrap();
-            let mut deadlines = Vec::with_capacity(32);
-            let mut max_late_ns = 0;
+            let mut ticks = Vec::with_capacity(32);
             let stats = rt.run_phased(|t, shift| {
-                deadlines.push(t.deadline_ns);
-                max_late_ns = max_late_ns.max(t.lateness_ns);
+                ticks.push(*t);
                 match t.cycle {
                     2..6 => shift.request(100_000),
                     8..12 => shift.request(-100_000),
@@ -432,23 +445,39 @@ mod tests {
                 }
                 ControlFlow::Continue(())
             });
-            (stats, deadlines, max_late_ns)
-        };
-        let (stats, deadlines, _) = (0..200)
-            .map(|_| run())
-            .find(|(stats, _, late)| stats.overruns == 0 && *late < 500_000)
-            .expect("200 runs of 20 ms in a row had a late tick: the host has no quiet 20 ms");
-        assert_eq!(stats.cycles, 20);
-        let gap = |k: usize| deadlines[k + 1] as i64 - deadlines[k] as i64;
-        assert_eq!(gap(0), 1_000_000);
-        assert_eq!(gap(3), 1_100_000);
-        assert_eq!(gap(9), 900_000);
-        assert_eq!(gap(14), 750_000);
-        assert_eq!(gap(16), 1_000_000);
-        // Net: +0.4 ms - 0.4 ms - 0.25 ms over 19 periods.
-        let total = deadlines[19] as i64 - deadlines[0] as i64;
-        assert_eq!(total, 19_000_000 - 250_000);
-        assert_eq!(stats.phase_shift_ns, -250_000);
+            assert_eq!(stats.cycles, 20);
+            let mut applied = 0;
+            for w in ticks.windows(2) {
+                let (a, b) = (w[0], w[1]);
+                let periods = i64::try_from(b.index - a.index).unwrap();
+                let shift = b.deadline_ns as i64 - a.deadline_ns as i64 - periods * P;
+                applied += shift;
+                if b.overruns > a.overruns {
+                    assert_eq!(shift, 0, "a shift applied after an overrun: {a:?} -> {b:?}");
+                } else if a.lateness_ns <= 700_000 {
+                    assert_eq!(periods, 1, "{a:?} -> {b:?}");
+                    assert_eq!(shift, want(a.cycle), "cycle {}: {a:?} -> {b:?}", a.cycle);
+                    seen[kind(shift)] = true;
+                } else {
+                    // Late: the shift may be limited, never beyond what was asked.
+                    let asked = want(a.cycle);
+                    assert!(
+                        if asked < 0 {
+                            (asked..=0).contains(&shift)
+                        } else {
+                            shift == asked
+                        },
+                        "cycle {}: {shift} for {asked}",
+                        a.cycle
+                    );
+                }
+            }
+            assert_eq!(stats.phase_shift_ns, applied);
+            if seen.iter().all(|s| *s) {
+                return;
+            }
+        }
+        panic!("in 200 runs of 20 ms, not every kind of shift came on a tick on time: {seen:?}");
     }
 
     #[test]
