@@ -21,21 +21,9 @@ max_tracking="${MAX_TRACKING_M:-0.005}"
 max_holds_per_min="${MAX_HOLDS_PER_MIN:-1}"
 project="${COMPOSE_PROJECT:-manip-teleop-pair}"
 
-if docker compose version >/dev/null 2>&1; then
-    compose=(docker compose)
-elif command -v docker-compose >/dev/null; then
-    compose=(docker-compose)
-else
-    echo "run-pair.sh: neither 'docker compose' nor 'docker-compose' found" >&2; exit 2
-fi
-dc() { "${compose[@]}" -p "$project" -f "$here/compose.yml" "$@"; }
-
-cleanup() { dc down --volumes --remove-orphans >/dev/null 2>&1 || true; }
-trap cleanup EXIT INT TERM
-
-if [[ -z "${SKIP_BUILD:-}" ]]; then
-    "$here/build.sh"
-fi
+# shellcheck source=compose-lib.sh
+source "$here/compose-lib.sh"
+compose_setup run-pair.sh "$project" "$here/compose.yml"
 
 mkdir -p "$here/out"
 rm -f "$here/out"/{slave,master}.{json,mcap}

@@ -31,21 +31,9 @@ delay_ms="$(awk -F= '/^\[/{sec=$0} sec=="[link]" && $1 ~ /^delay_ms/ {gsub(/ /,"
     "$preset_file")"
 delay_ms="${delay_ms:-0}"
 
-if docker compose version >/dev/null 2>&1; then
-    compose=(docker compose)
-elif command -v docker-compose >/dev/null; then
-    compose=(docker-compose)
-else
-    echo "run-relay-pair.sh: neither 'docker compose' nor 'docker-compose' found" >&2; exit 2
-fi
-dc() { "${compose[@]}" -p "$project" -f "$here/compose.relay.yml" "$@"; }
-
-cleanup() { dc down --volumes --remove-orphans >/dev/null 2>&1 || true; }
-trap cleanup EXIT INT TERM
-
-if [[ -z "${SKIP_BUILD:-}" ]]; then
-    "$here/build.sh"
-fi
+# shellcheck source=compose-lib.sh
+source "$here/compose-lib.sh"
+compose_setup run-relay-pair.sh "$project" "$here/compose.relay.yml"
 
 mkdir -p "$here/out"
 rm -f "$here/out"/{slave,master}.{json,mcap} "$here/out/relay.json"
