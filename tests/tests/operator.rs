@@ -105,11 +105,12 @@ fn steps(summary: &serde_json::Value) -> Vec<(String, String, String)> {
         .collect()
 }
 
-/// Whether `want` occurs in `have` in this order (not necessarily adjacent).
+/// Whether `want` occurs in `have` in this order (not necessarily adjacent); `*` matches any
+/// state or reason.
 fn in_order(have: &[(String, String, String)], want: &[(&str, &str, &str)]) -> bool {
     let mut it = have.iter();
     want.iter()
-        .all(|w| it.any(|h| h.0 == w.0 && h.1 == w.1 && (w.2 == "*" || h.2 == w.2)))
+        .all(|w| it.any(|h| (w.0 == "*" || h.0 == w.0) && h.1 == w.1 && (w.2 == "*" || h.2 == w.2)))
 }
 
 fn mm(m: f64) -> f64 {
@@ -901,7 +902,9 @@ fn slave_fault_faults_the_master_and_one_reset_recovers_both() -> Result<()> {
                 &mt,
                 &[
                     ("aligning", "enabled", "aligned"),
-                    ("enabled", "fault", "peer_fault"),
+                    // From ENABLED, or from a HOLD a loaded host caused just before (seen
+                    // under noisy-host: enabled -> hold (link_stale) -> fault (peer_fault)).
+                    ("*", "fault", "peer_fault"),
                     ("fault", "disabled", "fault_reset"),
                     ("disabled", "aligning", "operator_engage"),
                     ("aligning", "enabled", "aligned"),
