@@ -625,9 +625,7 @@ impl TrafficSources {
             rtt_p50_us: us(rtt.p50_ns),
             rtt_max_us: us(rtt.max_ns).max(us(rtt.p50_ns)),
             delivery_excess_max_us: rx.map_or(0, |c| us(c.take_window_delivery_excess_ns())),
-            playout_us: (snapshot.playout_s.max(0.0) * 1e6)
-                .round()
-                .min(f64::from(u32::MAX)) as u32,
+            playout_us: teleop::link::us(snapshot.playout_s),
         }
     }
 }

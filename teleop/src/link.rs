@@ -675,7 +675,10 @@ pub struct LinkHealthSnapshot {
     pub playout_s: f64,
 }
 
-fn us(s: f64) -> u32 {
+/// A duration in seconds as whole microseconds for a wire field: rounded, clamped to
+/// `[0, u32::MAX]` (NaN gives 0).
+#[must_use]
+pub fn us(s: f64) -> u32 {
     (s * 1e6).round().clamp(0.0, f64::from(u32::MAX)) as u32
 }
 
