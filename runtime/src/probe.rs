@@ -88,9 +88,9 @@ pub struct RoundTripSample {
 pub struct RoundTrips {
     send_times: SendTimes,
     last_ack: AtomicU64,
+    /// The summary's histogram, the samples, and the round trips since the link-traffic
+    /// report last took them.
     measured: Measured<RoundTripSample>,
-    /// The round trips since the link-traffic report last took them.
-    window: Mutex<LatencyHistogram>,
 }
 
 /// The round trips of a window (see [`RoundTrips::take_window`]).
@@ -104,25 +104,55 @@ pub struct RoundTripWindow {
     pub max_ns: u64,
 }
 
-/// The histogram of a summary and a preallocated store of samples (a full store drops).
+/// The histogram of a summary, a preallocated store of samples (a full store drops) and,
+/// optionally, the histogram of a window that its reader takes and resets: one lock for all.
 struct Measured<S> {
-    inner: Mutex<(LatencyHistogram, Vec<S>)>,
+    inner: Mutex<(LatencyHistogram, Vec<S>, Option<LatencyHistogram>)>,
 }
 
 impl<S> Measured<S> {
     fn new(sample_capacity: usize) -> Self {
         Self {
-            inner: Mutex::new((LatencyHistogram::new(), Vec::with_capacity(sample_capacity))),
+            inner: Mutex::new((
+                LatencyHistogram::new(),
+                Vec::with_capacity(sample_capacity),
+                None,
+            )),
         }
+    }
+
+    /// The same, with a window histogram ([`Self::take_window`]).
+    fn with_window(sample_capacity: usize) -> Self {
+        let m = Self::new(sample_capacity);
+        if let Ok(mut inner) = m.inner.lock() {
+            inner.2 = Some(LatencyHistogram::new());
+        }
+        m
     }
 
     fn record(&self, ns: u64, sample: impl FnOnce() -> S) {
         if let Ok(mut m) = self.inner.lock() {
             m.0.record_ns(ns);
+            if let Some(w) = &mut m.2 {
+                w.record_ns(ns);
+            }
             if m.1.len() < m.1.capacity() {
                 m.1.push(sample());
             }
         }
+    }
+
+    /// The window's (count, percentiles), and a fresh window.
+    fn take_window(&self) -> (u64, Percentiles) {
+        let Ok(mut m) = self.inner.lock() else {
+            return (0, Percentiles::default());
+        };
+        let Some(w) = &mut m.2 else {
+            return (0, Percentiles::default());
+        };
+        let out = (w.count(), w.percentiles());
+        w.reset();
+        out
     }
 
     fn percentiles(&self) -> Percentiles {
@@ -147,8 +177,7 @@ impl RoundTrips {
         Self {
             send_times: SendTimes::new(),
             last_ack: AtomicU64::new(0),
-            measured: Measured::new(sample_capacity),
-            window: Mutex::new(LatencyHistogram::new()),
+            measured: Measured::with_window(sample_capacity),
         }
     }
 
@@ -171,20 +200,12 @@ impl RoundTrips {
             setpoint_seq: ack,
             rtt_ns,
         });
-        if let Ok(mut w) = self.window.lock() {
-            w.record_ns(rtt_ns);
-        }
     }
 
     /// The round trips since the previous call (the link-traffic report's window), and a
     /// fresh window.
     pub fn take_window(&self) -> RoundTripWindow {
-        let Ok(mut w) = self.window.lock() else {
-            return RoundTripWindow::default();
-        };
-        let samples = w.count();
-        let p = w.percentiles();
-        w.reset();
+        let (samples, p) = self.measured.take_window();
         if samples == 0 {
             return RoundTripWindow::default();
         }
