@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Transport {
-    /// TCP (the relay keeps the stream's order; loss is a stall of one RTO).
+    /// TCP (the relay keeps the stream's order; loss is a stall until the retransmission).
     Tcp,
     /// UDP (datagrams lost, duplicated, reordered).
     Udp,
@@ -287,8 +287,8 @@ pub enum Expect {
     /// shorter than zenoh's lease (250 ms) keeps the session, so TCP flushes its backlog at the
     /// heal: it must be rejected as stale.
     HoldAndRecover,
-    /// No claim on HOLDs (e.g. heavy loss over TCP, where each lost batch stalls the stream
-    /// for an RTO): measured and reported; nothing stale may move the slave.
+    /// No claim on HOLDs (e.g. 20 % loss, or bursts over TCP, each of which stalls the stream
+    /// until its retransmission): measured and reported; nothing stale may move the slave.
     Measure,
 }
 
@@ -411,9 +411,13 @@ pub fn matrix(quick: bool) -> Vec<Scenario> {
         }
         out.push(s);
         if !quick {
+            // Over TCP a loss is a stall until the retransmission (about a round trip when
+            // data follows, as it always does at 1 kHz): up to 5 % must not be noticed either.
             let mut s = Scenario::new(format!("tcp-loss-{pct}"), Tcp, Mode::Tmi, steady);
             s.link = link(0.0, 0.0, Jitter::Uniform, p);
-            s.expect = Expect::Measure;
+            if p > 0.05 {
+                s.expect = Expect::Measure;
+            }
             out.push(s);
         }
     }

@@ -36,6 +36,10 @@ pub struct Direction {
     pub held_by_outage: u64,
     /// Chunks lost with a connection or flow that closed before they left.
     pub lost_on_close: u64,
+    /// Lost stream chunks retransmitted because data sent after them got through (RACK).
+    pub recovered_fast: u64,
+    /// Lost stream chunks retransmitted by the tail-loss probe (nothing got through after).
+    pub recovered_by_probe: u64,
     /// Arrival to departure of each chunk written, microseconds.
     pub delay_us: Histogram<u64>,
 }
@@ -49,6 +53,8 @@ impl Direction {
             dropped_outage: 0,
             held_by_outage: 0,
             lost_on_close: 0,
+            recovered_fast: 0,
+            recovered_by_probe: 0,
             #[allow(clippy::unwrap_used)] // constant, valid bounds
             delay_us: Histogram::new_with_bounds(1, 3_600_000_000, 3).unwrap(),
         }
@@ -298,6 +304,8 @@ impl Link {
                 "dropped_outage": g.dropped_outage,
                 "lost_on_close": g.lost_on_close,
                 "stalled_by_loss": c.stalled_by_loss,
+                "recovered_fast": g.recovered_fast,
+                "recovered_by_probe": g.recovered_by_probe,
                 "held_by_outage": g.held_by_outage,
                 "reordered": c.reordered,
                 "duplicated": c.duplicated,

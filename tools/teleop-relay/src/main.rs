@@ -53,7 +53,7 @@ struct Cli {
     /// Shape of the jitter.
     #[arg(long, value_enum)]
     jitter_distribution: Option<JitterArg>,
-    /// Random loss probability per batch (over TCP: a stall of one RTO instead).
+    /// Random loss probability per batch (over TCP: a stall until the retransmission instead).
     #[arg(long, value_name = "P")]
     loss: Option<f64>,
     /// Rate limit, Mbit/s (a token bucket of 16 kB before a 256 kB queue).

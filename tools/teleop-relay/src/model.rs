@@ -21,9 +21,12 @@
 //!   moves). With `bad_loss = 1` and `good_loss = 0` the loss rate is `p / (p + r)` and bursts
 //!   last `1 / r` chunks on average.
 //! - **Over a stream (TCP)** nothing is dropped or duplicated (the receiver would lose the
-//!   stream's framing): a lost chunk is what TCP makes of it, a head-of-line stall of one
-//!   retransmission timeout (`rto_ms`, default 200 ms, Linux's minimum), and a chunk never
-//!   leaves before the one in front of it in its own connection ([`StreamOrder`]).
+//!   stream's framing): a lost chunk is what TCP makes of it, a head-of-line stall until its
+//!   retransmission arrives ([`tcp_loss_recovery_s`]: about 1.25 round trips when data follows
+//!   it, Linux's RACK; a tail-loss probe of two round trips plus `rto_ms` when nothing does),
+//!   and a chunk never leaves before the one in front of it in its own connection
+//!   ([`StreamOrder`]). The shaper only marks the chunk lost; when it leaves is decided once
+//!   the relay knows what followed it.
 //! - **Over datagrams (UDP)** a lost chunk is dropped, `duplicate` sends a second copy,
 //!   `reorder` sends a chunk at once, without the delay, so that it overtakes those in the
 //!   delay line (netem's `reorder`; it needs a delay to act), and jitter reorders as it does on
@@ -139,7 +142,8 @@ pub struct Impairment {
     pub reorder: f64,
     /// Rate limit, if any.
     pub rate: Option<Rate>,
-    /// Head-of-line stall of a lost chunk on a stream, ms.
+    /// TCP's minimum retransmission timeout, ms: the first retransmission into a partition,
+    /// and what a tail-loss probe waits on top of two round trips (see [`tcp_loss_recovery_s`]).
     pub rto_ms: f64,
 }
 
@@ -213,6 +217,9 @@ pub enum Fate {
         copies: u8,
         /// Streams only: stop reading until this time (the rate limiter's queue is full).
         pause_reader_until_s: Option<f64>,
+        /// Streams only: the chunk was lost; `at_s` is when it would have arrived, and it
+        /// leaves when TCP's retransmission would ([`tcp_loss_recovery_s`]).
+        lost: bool,
     },
     /// It is dropped.
     Drop(DropReason),
@@ -231,7 +238,7 @@ pub struct ShaperCounts {
     pub lost_burst: u64,
     /// Dropped because the rate limiter's queue was full (datagrams).
     pub dropped_queue_full: u64,
-    /// "Lost" on a stream: delayed by one retransmission timeout instead.
+    /// "Lost" on a stream: held until TCP's retransmission would arrive instead.
     pub stalled_by_loss: u64,
     /// Sent without the delay (datagrams).
     pub reordered: u64,
@@ -361,10 +368,10 @@ impl Shaper {
             delay_s = 0.0;
             self.counts.reordered += 1;
         }
-        let mut at_s = depart_s + delay_s;
-        if stream && lost.is_some() {
+        let at_s = depart_s + delay_s;
+        let lost = stream && lost.is_some();
+        if lost {
             self.counts.stalled_by_loss += 1;
-            at_s += self.imp.rto_ms / 1e3;
         }
 
         let copies =
@@ -379,6 +386,7 @@ impl Shaper {
             at_s,
             copies,
             pause_reader_until_s,
+            lost,
         }
     }
 
@@ -434,6 +442,50 @@ impl Shaper {
 }
 
 /// One step of a unit-variance Gaussian AR(1) process with correlation `rho`.
+/// How TCP got a lost chunk through.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Recovery {
+    /// Data sent after it was acknowledged first (selectively), so the sender knew it lost:
+    /// Linux's RACK (RFC 8985) retransmits about one round trip and a quarter after the send.
+    Fast,
+    /// Nothing sent after it got through in time: the sender's tail-loss probe timer fired.
+    Probe,
+}
+
+/// When the retransmission of a lost stream chunk reaches the receiver, as Linux's TCP would
+/// deliver it (RACK-TLP, RFC 8985), on the relay's clock:
+/// - the chunk was sent (reached the relay) at `sent_s`; `fwd_s` and `back_s` are the two
+///   directions' fixed one-way delays, so the round trip is `rtt = fwd_s + back_s`;
+/// - **fast**: `next_delivered_s` is when the first chunk sent after it that was not lost
+///   reached the receiver. Its selective acknowledgement reaches the sender `back_s` later,
+///   and RACK marks the lost chunk lost once `rtt + reo_wnd` has passed since its send
+///   (`reo_wnd = rtt / 4`, at least 1 ms: Linux's `min_rtt / 4`, and its timer's granularity);
+///   the retransmission then takes `fwd_s`;
+/// - **probe**: the tail-loss probe fires `2 rtt + rto_s` after the send (RFC 8985's PTO with
+///   one segment in flight, whose worst-case delayed-ACK allowance `rto_s` stands in for) and
+///   retransmits it; it too takes `fwd_s`.
+///
+/// Whichever comes first. The retransmission itself is not lost again (a second loss of the
+/// same chunk has the loss rate squared; the model leaves it out).
+pub fn tcp_loss_recovery_s(
+    sent_s: f64,
+    fwd_s: f64,
+    back_s: f64,
+    rto_s: f64,
+    next_delivered_s: Option<f64>,
+) -> (f64, Recovery) {
+    let rtt = fwd_s.max(0.0) + back_s.max(0.0);
+    let probe = sent_s + 2.0 * rtt + rto_s.max(0.0) + fwd_s.max(0.0);
+    let fast = next_delivered_s.map(|n1| {
+        let reo = (rtt / 4.0).max(1e-3);
+        (n1 + back_s.max(0.0)).max(sent_s + rtt + reo) + fwd_s.max(0.0)
+    });
+    match fast {
+        Some(f) if f <= probe => (f, Recovery::Fast),
+        _ => (probe, Recovery::Probe),
+    }
+}
+
 fn ar1(state: &mut Option<f64>, rho: f64, rng: &mut ChaCha8Rng) -> f64 {
     let e = standard_normal(rng);
     let z = match *state {
@@ -637,7 +689,7 @@ mod tests {
     }
 
     #[test]
-    fn a_stream_keeps_order_and_turns_loss_into_a_stall() {
+    fn a_stream_keeps_order_and_marks_loss_instead_of_dropping() {
         let imp = Impairment {
             delay_ms: 20.0,
             jitter_ms: 10.0,
@@ -646,24 +698,51 @@ mod tests {
         };
         let (s, fates) = run(imp, Carriage::Stream, 10_000);
         let mut order = StreamOrder::default();
+        let mut lost = 0;
         let at: Vec<f64> = fates
             .iter()
             .map(|f| match f {
                 Fate::Forward {
-                    at_s, copies: 1, ..
-                } => order.place(*at_s),
+                    at_s,
+                    copies: 1,
+                    lost: l,
+                    ..
+                } => {
+                    lost += usize::from(*l);
+                    order.place(*at_s)
+                }
                 other => panic!("a stream dropped or duplicated a chunk: {other:?}"),
             })
             .collect();
         assert!(at.windows(2).all(|w| w[1] >= w[0]));
-        assert!(s.counts().stalled_by_loss > 100);
-        // Each stall holds the line for about one RTO: the longest delay is at least 200 ms.
-        let max = at
-            .iter()
-            .enumerate()
-            .map(|(i, a)| (a - i as f64 * 1e-3) * 1e3)
-            .fold(0.0, f64::max);
-        assert!(max >= 200.0, "longest delay {max} ms");
+        assert_eq!(s.counts().stalled_by_loss, lost as u64);
+        // 2 % of 10 000, give or take 4 sigma (14).
+        assert!((144..=256).contains(&lost), "{lost} lost");
+    }
+
+    #[test]
+    fn tcp_recovers_a_loss_with_data_behind_it_in_about_a_round_trip() {
+        // 20 ms each way (rtt 40 ms), RTO 200 ms; sent at 1.0 s.
+        let r = |next| tcp_loss_recovery_s(1.0, 0.02, 0.02, 0.2, next);
+        // The next chunk reached the receiver 2 ms after this one would have (at 1.022 s):
+        // its SACK is back at 1.042, but RACK waits for rtt + rtt/4 = 50 ms after the send:
+        // retransmitted at 1.050, arriving at 1.070.
+        let (t, how) = r(Some(1.022));
+        assert_eq!(how, Recovery::Fast);
+        assert!((t - 1.070).abs() < 1e-9, "{t}");
+        // A later next chunk: its SACK is what starts the retransmission.
+        let (t, how) = r(Some(1.100));
+        assert_eq!(how, Recovery::Fast);
+        assert!((t - (1.100 + 0.02 + 0.02)).abs() < 1e-9, "{t}");
+        // Nothing behind it (or too late): the probe, 2 rtt + RTO after the send, + 20 ms.
+        let probe = 1.0 + 0.08 + 0.2 + 0.02;
+        assert_eq!(r(None), (probe, Recovery::Probe));
+        assert_eq!(r(Some(1.5)), (probe, Recovery::Probe));
+        // No delay at all: the 1 ms floor of the reorder window, or the next chunk's arrival.
+        let z = |next| tcp_loss_recovery_s(2.0, 0.0, 0.0, 0.2, next).0;
+        assert!((z(Some(2.0002)) - 2.001).abs() < 1e-9);
+        assert!((z(Some(2.004)) - 2.004).abs() < 1e-9);
+        assert!((z(None) - 2.2).abs() < 1e-9);
     }
 
     #[test]

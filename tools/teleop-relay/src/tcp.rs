@@ -5,7 +5,9 @@
 //! byte stream into chunks, asks the direction's shaper when each may leave and queues it; a
 //! chunk that may leave at once, with nothing queued, is written by the reader itself (the
 //! relay's fast path, no thread hand-over). The writer sleeps until the head of the queue is
-//! due. A partition stops the writer (the queue fills, then the reader stops reading: the
+//! due. A lost chunk (the shaper marks it; nothing is dropped from a stream) holds the line
+//! until TCP's retransmission would arrive, which the writer decides once it knows whether
+//! data followed it ([`tcp_loss_recovery_s`]). A partition stops the writer (the queue fills, then the reader stops reading: the
 //! sender's TCP window closes as on a dead path); when it heals, what waited leaves at the
 //! first retransmission TCP would have sent after the heal (`link::tcp_retransmit_after`).
 
@@ -16,7 +18,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 use crate::link::{Closable, DOWN, Link, UP, lock, sleep_until, tcp_retransmit_after};
-use crate::model::{Fate, StreamOrder};
+use crate::model::{Fate, Recovery, StreamOrder, tcp_loss_recovery_s};
 
 /// How a byte stream is cut into chunks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -78,7 +80,12 @@ const QUEUE_LIMIT_BYTES: usize = 4 << 20;
 struct Item {
     bytes: Vec<u8>,
     arrived_s: f64,
+    /// When the shaper would have it arrive (before the stream's order and any stall).
+    nominal_s: f64,
+    /// Release time: no earlier than the chunk in front of it.
     at_s: f64,
+    /// Lost, its retransmission not yet timed.
+    lost: bool,
 }
 
 #[derive(Default)]
@@ -245,6 +252,7 @@ fn reader(link: &Link, mut src: TcpStream, pipe: &Pipe, framing: Framing) {
             let Fate::Forward {
                 at_s,
                 pause_reader_until_s,
+                lost,
                 ..
             } = fate
             else {
@@ -256,7 +264,9 @@ fn reader(link: &Link, mut src: TcpStream, pipe: &Pipe, framing: Framing) {
                 Item {
                     bytes,
                     arrived_s: now,
+                    nominal_s: at_s,
                     at_s,
+                    lost,
                 },
             ) {
                 return;
@@ -279,7 +289,11 @@ fn push(link: &Link, pipe: &Pipe, mut item: Item) -> bool {
         return false;
     }
     item.at_s = q.order.place(item.at_s);
-    if q.items.is_empty() && item.at_s <= link.now_s() && link.outage(pipe.d).is_none() {
+    if q.items.is_empty()
+        && !item.lost
+        && item.at_s <= link.now_s()
+        && link.outage(pipe.d).is_none()
+    {
         let mut out = lock(&pipe.out);
         drop(q);
         if out.write_all(&item.bytes).is_err() {
@@ -318,6 +332,9 @@ fn writer(link: &Link, pipe: &Pipe) {
             hold_through_partition(link, pipe);
             continue;
         }
+        if time_a_lost_head(link, pipe) {
+            continue; // its release time is set, or it waits for what follows it
+        }
         if at_s > link.now_s() {
             sleep_until(link, at_s.min(link.now_s() + 0.05));
             continue; // re-check: an outage may have begun, the pipe may have closed
@@ -337,6 +354,54 @@ fn writer(link: &Link, pipe: &Pipe) {
         link.dir(pipe.d)
             .sent(item.bytes.len(), link.now_s() - item.arrived_s);
     }
+}
+
+/// If the head of the queue is a lost chunk whose retransmission is not timed yet, times it
+/// (once a chunk sent after it and not lost is queued behind it, or once the tail-loss probe
+/// would have fired) or waits a little for what follows it; `true` when it did either.
+fn time_a_lost_head(link: &Link, pipe: &Pipe) -> bool {
+    // One direction locked at a time: the other direction's writer locks them too.
+    let (fwd_s, rto_s) = {
+        let f = link.dir(pipe.d);
+        let imp = f.shaper.impairment();
+        (imp.delay_ms / 1e3, imp.rto_ms / 1e3)
+    };
+    let back_s = link.dir(1 - pipe.d).shaper.impairment().delay_ms / 1e3;
+    let mut q = lock(&pipe.queue);
+    let Some(head) = q.items.front() else {
+        return false;
+    };
+    if !head.lost {
+        return false;
+    }
+    let next = q
+        .items
+        .iter()
+        .skip(1)
+        .find(|i| !i.lost)
+        .map(|i| i.nominal_s);
+    let (release_s, how) = tcp_loss_recovery_s(head.arrived_s, fwd_s, back_s, rto_s, next);
+    let now = link.now_s();
+    if next.is_none() && release_s > now {
+        // Data may still follow it: wait for it (a push wakes us) or for the probe.
+        let wait = (release_s - now).clamp(1e-4, 0.05);
+        let _ = pipe
+            .changed
+            .wait_timeout(q, Duration::from_secs_f64(wait))
+            .unwrap_or_else(|p| p.into_inner());
+        return true;
+    }
+    if let Some(head) = q.items.front_mut() {
+        head.at_s = head.at_s.max(release_s);
+        head.lost = false;
+    }
+    drop(q);
+    let mut d = link.dir(pipe.d);
+    match how {
+        Recovery::Fast => d.recovered_fast += 1,
+        Recovery::Probe => d.recovered_by_probe += 1,
+    }
+    true
 }
 
 /// Waits out a partition; then what queued during it leaves at TCP's first retransmission

@@ -20,7 +20,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use teleop_relay::link::{Link, UP, tcp_retransmit_after};
-use teleop_relay::model::{Carriage, Distribution, Fate, GilbertElliott, Impairment, Rate, Shaper};
+use teleop_relay::model::{
+    Carriage, Distribution, Fate, GilbertElliott, Impairment, Rate, Shaper, tcp_loss_recovery_s,
+};
 use teleop_relay::profile::{Outage, OutageKind, Profile, Which};
 use teleop_relay::tcp::Framing;
 use teleop_relay::{control, tcp, udp};
@@ -818,6 +820,118 @@ fn tcp_partition_holds_the_data_and_releases_it_at_the_backoff_instant() {
             .collect(),
     );
     assert!(later.len() > 50 && quantile(&later, 0.5) < 3.0);
+}
+
+/// Which of `n` stream chunks the up direction's shaper marks lost, seed for seed (the
+/// relay's shaper draws the same numbers in the same order).
+fn lost_on_stream(imp: &Impairment, seed: u64, n: u64) -> Vec<bool> {
+    let mut model = Shaper::new(imp.clone(), Carriage::Stream, seed, UP as u64);
+    (0..n)
+        .map(|i| match model.admit(i as f64 * 1e-3, 100) {
+            Fate::Forward { lost, .. } => lost,
+            Fate::Drop(_) => unreachable!("a stream never drops"),
+        })
+        .collect()
+}
+
+#[test]
+fn tcp_loss_with_data_behind_it_stalls_about_a_round_trip_not_a_timeout() {
+    let _s = serial();
+    // 15 ms each way, 3 % loss, a frame every 2 ms: about 24 losses in 800 frames, each with
+    // data right behind it (RACK's case).
+    let (d, seed, n) = (15.0, 7, 800);
+    let imp = Impairment {
+        delay_ms: d,
+        loss: 0.03,
+        ..impairment()
+    };
+    let lost = lost_on_stream(&imp, seed, n);
+    let rig = tcp_rig(imp, seed);
+    let (sent, rx) = tcp_exchange(&rig, n, 100, Duration::from_millis(2));
+    assert_eq!(rx.len() as u64, n, "frames lost");
+    assert!(
+        rx.iter()
+            .enumerate()
+            .all(|(i, f)| f.seq == i as u64 && f.intact)
+    );
+    let fwd = d / 1e3;
+    // Each lost frame against the model's release, from the send times actually seen (the
+    // relay's clock is the test's): never early, and late by little at the median.
+    let mut late_ms = Vec::new();
+    for (i, _) in lost.iter().enumerate().filter(|(_, l)| **l) {
+        let next = (i + 1..n as usize)
+            .find(|j| !lost[*j])
+            .map(|j| sent[j] + fwd);
+        let (want, _) = tcp_loss_recovery_s(sent[i], fwd, fwd, 0.2, next);
+        late_ms.push((rx[i].recv_s - want) * 1e3);
+    }
+    let late = sorted(late_ms);
+    let stalls = sorted(
+        lost.iter()
+            .enumerate()
+            .filter(|(_, l)| **l)
+            .map(|(i, _)| (rx[i].recv_s - sent[i]) * 1e3)
+            .collect(),
+    );
+    eprintln!(
+        "tcp loss: {} lost of {n}; their one-way p50 {:.1} max {:.1} ms (rtt {:.0} ms); vs the model: min {:.2} p50 {:.2} ms late",
+        late.len(),
+        quantile(&stalls, 0.5),
+        stalls[stalls.len() - 1],
+        2.0 * d,
+        late[0],
+        quantile(&late, 0.5)
+    );
+    assert!((8..=45).contains(&late.len()), "{} lost", late.len());
+    assert!(
+        late[0] >= -0.5,
+        "a retransmission arrived early: {} ms",
+        late[0]
+    );
+    assert!(
+        quantile(&late, 0.5) <= 5.0,
+        "median lateness {} ms",
+        quantile(&late, 0.5)
+    );
+    // The stall is about 1.25 round trips plus the one-way delay (52.5 ms), not an RTO (215).
+    assert!(
+        (50.0..=80.0).contains(&quantile(&stalls, 0.5)),
+        "median one-way of a lost frame {} ms",
+        quantile(&stalls, 0.5)
+    );
+    assert_eq!(rig.counter(UP, "recovered_fast"), late.len() as u64);
+    assert_eq!(rig.counter(UP, "recovered_by_probe"), 0);
+}
+
+#[test]
+fn tcp_tail_loss_waits_for_the_probe() {
+    let _s = serial();
+    // Five frames 2 ms apart, the last one lost and nothing after it: the tail-loss probe
+    // fires 2 rtt + RTO after its send (10 ms each way: 40 + 200 ms), arriving 10 ms later.
+    let (d, n) = (10.0, 5);
+    let imp = Impairment {
+        delay_ms: d,
+        loss: 0.3,
+        ..impairment()
+    };
+    let seed = (0..10_000)
+        .find(|s| lost_on_stream(&imp, *s, n) == [false, false, false, false, true])
+        .expect("a seed that loses just the last of five frames");
+    let rig = tcp_rig(imp, seed);
+    let (sent, rx) = tcp_exchange(&rig, n, 100, Duration::from_millis(2));
+    assert_eq!(rx.len() as u64, n);
+    let tail = (rx[4].recv_s - sent[4]) * 1e3;
+    eprintln!("tcp tail loss (seed {seed}): delivered {tail:.1} ms after its send (want 250)");
+    assert!(
+        (249.5..=300.0).contains(&tail),
+        "tail delivered after {tail} ms"
+    );
+    assert!(
+        rx[..4]
+            .iter()
+            .all(|f| (f.recv_s - f.sent_s) * 1e3 < d + 40.0)
+    );
+    assert_eq!(rig.counter(UP, "recovered_by_probe"), 1);
 }
 
 #[test]
