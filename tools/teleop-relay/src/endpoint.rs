@@ -1,6 +1,7 @@
 //! Endpoints as zenoh writes them: `tcp/HOST:PORT`, `udp/HOST:PORT`, `tls/HOST:PORT`.
 
 use std::net::{SocketAddr, ToSocketAddrs};
+use std::sync::{Arc, Mutex};
 
 /// The relay's protocol of an endpoint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -83,6 +84,54 @@ impl Endpoint {
     }
 }
 
+/// Where the relay dials: a name resolved anew for each connection (TCP) or flow (UDP), since
+/// a container that restarts may come back at another address under the same name, or a
+/// fixed address. When a name does not resolve, the last address it resolved to is used.
+#[derive(Clone, Debug)]
+pub struct Forward {
+    name: Option<String>,
+    last: Arc<Mutex<SocketAddr>>,
+}
+
+impl Forward {
+    /// `endpoint`'s name, which resolved to `first` at start-up.
+    pub fn named(endpoint: &Endpoint, first: SocketAddr) -> Self {
+        Self {
+            name: Some(endpoint.address.clone()),
+            last: Arc::new(Mutex::new(first)),
+        }
+    }
+
+    /// The address to dial now (resolving the name again; logged when it moved).
+    pub fn addr(&self) -> SocketAddr {
+        let mut last = self.last.lock().unwrap_or_else(|p| p.into_inner());
+        let Some(name) = &self.name else {
+            return *last;
+        };
+        match name.to_socket_addrs().map(|mut a| a.next()) {
+            Ok(Some(a)) => {
+                if a != *last {
+                    tracing::info!("forward endpoint {name} now resolves to {a} (was {last})");
+                    *last = a;
+                }
+            }
+            Ok(None) | Err(_) => {
+                tracing::warn!("forward endpoint {name} does not resolve now; dialling {last}");
+            }
+        }
+        *last
+    }
+}
+
+impl From<SocketAddr> for Forward {
+    fn from(a: SocketAddr) -> Self {
+        Self {
+            name: None,
+            last: Arc::new(Mutex::new(a)),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,5 +177,20 @@ mod tests {
                 .resolve()
                 .is_err()
         );
+    }
+
+    #[test]
+    fn a_forward_name_is_resolved_again_and_keeps_its_last_address() {
+        let e = Endpoint::parse("tcp/localhost:7447").unwrap();
+        let first: SocketAddr = "192.0.2.1:7447".parse().unwrap();
+        let f = Forward::named(&e, first);
+        // localhost resolves to a loopback address, not the start-up one.
+        assert!(f.addr().ip().is_loopback());
+        let gone = Forward::named(
+            &Endpoint::parse("tcp/no.such.host.invalid:7").unwrap(),
+            first,
+        );
+        assert_eq!(gone.addr(), first);
+        assert_eq!(Forward::from(first).addr(), first);
     }
 }

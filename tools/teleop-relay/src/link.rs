@@ -38,8 +38,9 @@ pub struct Direction {
     pub lost_on_close: u64,
     /// Lost stream chunks retransmitted because data sent after them got through (RACK).
     pub recovered_fast: u64,
-    /// Lost stream chunks retransmitted by the tail-loss probe (nothing got through after).
-    pub recovered_by_probe: u64,
+    /// Lost stream chunks retransmitted on a timer: the tail-loss probe (nothing got through
+    /// after them) or, with `tcp_loss_recovery = "rto"`, every one.
+    pub recovered_by_timer: u64,
     /// Arrival to departure of each chunk written, microseconds.
     pub delay_us: Histogram<u64>,
 }
@@ -54,7 +55,7 @@ impl Direction {
             held_by_outage: 0,
             lost_on_close: 0,
             recovered_fast: 0,
-            recovered_by_probe: 0,
+            recovered_by_timer: 0,
             #[allow(clippy::unwrap_used)] // constant, valid bounds
             delay_us: Histogram::new_with_bounds(1, 3_600_000_000, 3).unwrap(),
         }
@@ -305,7 +306,7 @@ impl Link {
                 "lost_on_close": g.lost_on_close,
                 "stalled_by_loss": c.stalled_by_loss,
                 "recovered_fast": g.recovered_fast,
-                "recovered_by_probe": g.recovered_by_probe,
+                "recovered_by_timer": g.recovered_by_timer,
                 "held_by_outage": g.held_by_outage,
                 "reordered": c.reordered,
                 "duplicated": c.duplicated,

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use teleop_relay::endpoint::{Endpoint, Protocol};
+use teleop_relay::endpoint::{Endpoint, Forward, Protocol};
 use teleop_relay::link::{Link, kind_name, which_name};
 use teleop_relay::model::{Carriage, Distribution, Impairment};
 use teleop_relay::profile::{OutageKind, PRESETS, Profile, Settings, Which, validate_impairment};
@@ -312,9 +312,9 @@ fn run(cli: Cli) -> Result<()> {
             let l = TcpListener::bind(listen_addr)
                 .with_context(|| format!("--listen: binding tcp/{listen_addr}"))?;
             let bound = l.local_addr()?;
-            let lk = link.clone();
+            let (lk, fw) = (link.clone(), Forward::named(&forward, forward_addr));
             std::thread::spawn(move || {
-                if let Err(e) = tcp::serve(lk, l, forward_addr, framing) {
+                if let Err(e) = tcp::serve(lk, l, fw, framing) {
                     tracing::error!("the TCP relay stopped: {e}");
                 }
             });
@@ -324,9 +324,9 @@ fn run(cli: Cli) -> Result<()> {
             let s = UdpSocket::bind(listen_addr)
                 .with_context(|| format!("--listen: binding udp/{listen_addr}"))?;
             let bound = s.local_addr()?;
-            let lk = link.clone();
+            let (lk, fw) = (link.clone(), Forward::named(&forward, forward_addr));
             std::thread::spawn(move || {
-                if let Err(e) = udp::serve(lk, s, forward_addr) {
+                if let Err(e) = udp::serve(lk, s, fw) {
                     tracing::error!("the UDP relay stopped: {e}");
                 }
             });

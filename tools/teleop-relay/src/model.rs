@@ -52,6 +52,19 @@ pub enum Distribution {
     Pareto,
 }
 
+/// How a lost chunk of a stream (TCP) gets through.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TcpRecovery {
+    /// As Linux's TCP does it (RACK-TLP): about 1.25 round trips when data follows, a
+    /// tail-loss probe when nothing does ([`tcp_loss_recovery_s`]).
+    #[default]
+    Rack,
+    /// Every loss waits one retransmission timeout (`rto_ms`): a stack without fast
+    /// recovery, or a thin stream; the pessimistic bound.
+    Rto,
+}
+
 /// Burst loss: the Gilbert-Elliott model, parameters as netem's `gemodel p r 1-h 1-k`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -145,6 +158,8 @@ pub struct Impairment {
     /// TCP's minimum retransmission timeout, ms: the first retransmission into a partition,
     /// and what a tail-loss probe waits on top of two round trips (see [`tcp_loss_recovery_s`]).
     pub rto_ms: f64,
+    /// How a lost stream chunk is recovered.
+    pub tcp_loss_recovery: TcpRecovery,
 }
 
 impl Default for Impairment {
@@ -162,6 +177,7 @@ impl Default for Impairment {
             reorder: 0.0,
             rate: None,
             rto_ms: 200.0,
+            tcp_loss_recovery: TcpRecovery::Rack,
         }
     }
 }
@@ -450,6 +466,24 @@ pub enum Recovery {
     Fast,
     /// Nothing sent after it got through in time: the sender's tail-loss probe timer fired.
     Probe,
+    /// [`TcpRecovery::Rto`]: one retransmission timeout after it would have arrived.
+    Timeout,
+}
+
+/// When a lost stream chunk reaches the receiver under `mode`: sent at `sent_s`, due at
+/// `nominal_s` had it not been lost; the rest as [`tcp_loss_recovery_s`] (`next_delivered_s`
+/// is not needed by [`TcpRecovery::Rto`]).
+pub fn tcp_loss_release_s(
+    mode: TcpRecovery,
+    sent_s: f64,
+    nominal_s: f64,
+    (fwd_s, back_s, rto_s): (f64, f64, f64),
+    next_delivered_s: Option<f64>,
+) -> (f64, Recovery) {
+    match mode {
+        TcpRecovery::Rto => (nominal_s + rto_s.max(0.0), Recovery::Timeout),
+        TcpRecovery::Rack => tcp_loss_recovery_s(sent_s, fwd_s, back_s, rto_s, next_delivered_s),
+    }
 }
 
 /// When the retransmission of a lost stream chunk reaches the receiver, as Linux's TCP would
@@ -743,6 +777,15 @@ mod tests {
         assert!((z(Some(2.0002)) - 2.001).abs() < 1e-9);
         assert!((z(Some(2.004)) - 2.004).abs() < 1e-9);
         assert!((z(None) - 2.2).abs() < 1e-9);
+        // The pessimistic model: one RTO after it was due, whatever follows.
+        let rto = |next| tcp_loss_release_s(TcpRecovery::Rto, 1.0, 1.021, (0.02, 0.02, 0.2), next);
+        for next in [Some(1.022), None] {
+            let (t, how) = rto(next);
+            assert_eq!(how, Recovery::Timeout);
+            assert!((t - 1.221).abs() < 1e-9, "{t}");
+        }
+        let rack = tcp_loss_release_s(TcpRecovery::Rack, 1.0, 1.02, (0.02, 0.02, 0.2), Some(1.022));
+        assert_eq!(rack, r(Some(1.022)));
     }
 
     #[test]

@@ -41,7 +41,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::{Distribution, GilbertElliott, Impairment, Rate};
+use crate::model::{Distribution, GilbertElliott, Impairment, Rate, TcpRecovery};
 
 /// The shipped presets: name, TOML text.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -121,8 +121,10 @@ pub struct Settings {
     pub reorder: Option<f64>,
     /// Rate limit.
     pub rate: Option<Rate>,
-    /// Stall of a lost chunk on TCP, ms.
+    /// TCP's minimum retransmission timeout, ms.
     pub rto_ms: Option<f64>,
+    /// rack or rto: how a lost TCP chunk is recovered.
+    pub tcp_loss_recovery: Option<TcpRecovery>,
 }
 
 impl Settings {
@@ -141,7 +143,8 @@ impl Settings {
             loss_correlation,
             duplicate,
             reorder,
-            rto_ms
+            rto_ms,
+            tcp_loss_recovery
         );
         // A model that can do nothing ("off" on the control channel) is no model. Anything
         // else is kept, out-of-range values too, for the validation to name them.
@@ -177,6 +180,15 @@ impl Settings {
             "duplicate" => self.duplicate = Some(num()?),
             "reorder" => self.reorder = Some(num()?),
             "rto_ms" => self.rto_ms = Some(num()?),
+            "tcp_loss_recovery" => {
+                self.tcp_loss_recovery = Some(match value {
+                    "rack" => TcpRecovery::Rack,
+                    "rto" => TcpRecovery::Rto,
+                    _ => {
+                        return Err(ProfileError::Setting(format!("{key}={value}: rack or rto")));
+                    }
+                })
+            }
             "jitter_distribution" => {
                 self.jitter_distribution = Some(match value {
                     "uniform" => Distribution::Uniform,
@@ -681,12 +693,15 @@ mod tests {
         s.set("rate.mbit_s", "5", &cur).unwrap();
         s.set("gilbert_elliott.p", "0.01", &cur).unwrap();
         s.set("jitter_distribution", "pareto", &cur).unwrap();
+        s.set("tcp_loss_recovery", "rto", &cur).unwrap();
         let mut imp = Impairment::default();
         s.apply_to(&mut imp);
         assert_eq!(imp.delay_ms, 150.0);
         assert_eq!(imp.rate.map(|r| r.mbit_s), Some(5.0));
         assert_eq!(imp.gilbert_elliott.map(|g| g.p), Some(0.01));
         assert_eq!(imp.jitter_distribution, Distribution::Pareto);
+        assert_eq!(imp.tcp_loss_recovery, TcpRecovery::Rto);
+        assert!(s.set("tcp_loss_recovery", "fast", &cur).is_err());
         assert!(s.set("delay", "1", &cur).is_err());
         assert!(s.set("loss", "lots", &cur).is_err());
     }

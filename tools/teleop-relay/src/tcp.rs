@@ -17,8 +17,9 @@ use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
+use crate::endpoint::Forward;
 use crate::link::{Closable, DOWN, Link, UP, lock, sleep_until, tcp_retransmit_after};
-use crate::model::{Fate, Recovery, StreamOrder, tcp_loss_recovery_s};
+use crate::model::{Fate, Recovery, StreamOrder, TcpRecovery, tcp_loss_release_s};
 
 /// How a byte stream is cut into chunks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -120,13 +121,15 @@ impl Closable for Conn {
     }
 }
 
-/// Accepts clients on `listener` until the link stops; each gets a connection to `forward`.
+/// Accepts clients on `listener` until the link stops; each gets a connection to `forward`
+/// (a name is resolved again for each).
 pub fn serve(
     link: Arc<Link>,
     listener: TcpListener,
-    forward: SocketAddr,
+    forward: impl Into<Forward>,
     framing: Framing,
 ) -> std::io::Result<()> {
+    let forward = forward.into();
     listener.set_nonblocking(true)?;
     while !link.stopping() {
         match listener.accept() {
@@ -138,8 +141,10 @@ pub fn serve(
                     drop(client);
                     continue;
                 }
-                let link = link.clone();
-                std::thread::spawn(move || connect_and_relay(link, client, peer, forward, framing));
+                let (link, forward) = (link.clone(), forward.clone());
+                std::thread::spawn(move || {
+                    connect_and_relay(link, client, peer, forward.addr(), framing)
+                });
             }
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                 std::thread::sleep(Duration::from_millis(2));
@@ -361,10 +366,10 @@ fn writer(link: &Link, pipe: &Pipe) {
 /// would have fired) or waits a little for what follows it; `true` when it did either.
 fn time_a_lost_head(link: &Link, pipe: &Pipe) -> bool {
     // One direction locked at a time: the other direction's writer locks them too.
-    let (fwd_s, rto_s) = {
+    let (fwd_s, rto_s, mode) = {
         let f = link.dir(pipe.d);
         let imp = f.shaper.impairment();
-        (imp.delay_ms / 1e3, imp.rto_ms / 1e3)
+        (imp.delay_ms / 1e3, imp.rto_ms / 1e3, imp.tcp_loss_recovery)
     };
     let back_s = link.dir(1 - pipe.d).shaper.impairment().delay_ms / 1e3;
     let mut q = lock(&pipe.queue);
@@ -380,9 +385,15 @@ fn time_a_lost_head(link: &Link, pipe: &Pipe) -> bool {
         .skip(1)
         .find(|i| !i.lost)
         .map(|i| i.nominal_s);
-    let (release_s, how) = tcp_loss_recovery_s(head.arrived_s, fwd_s, back_s, rto_s, next);
+    let (release_s, how) = tcp_loss_release_s(
+        mode,
+        head.arrived_s,
+        head.nominal_s,
+        (fwd_s, back_s, rto_s),
+        next,
+    );
     let now = link.now_s();
-    if next.is_none() && release_s > now {
+    if mode == TcpRecovery::Rack && next.is_none() && release_s > now {
         // Data may still follow it: wait for it (a push wakes us) or for the probe.
         let wait = (release_s - now).clamp(1e-4, 0.05);
         let _ = pipe
@@ -399,7 +410,7 @@ fn time_a_lost_head(link: &Link, pipe: &Pipe) -> bool {
     let mut d = link.dir(pipe.d);
     match how {
         Recovery::Fast => d.recovered_fast += 1,
-        Recovery::Probe => d.recovered_by_probe += 1,
+        Recovery::Probe | Recovery::Timeout => d.recovered_by_timer += 1,
     }
     true
 }

@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
+use crate::endpoint::Forward;
 use crate::link::{Closable, DOWN, Link, UP, lock};
 use crate::model::Fate;
 
@@ -70,13 +71,19 @@ struct Line {
 struct Relay {
     link: Arc<Link>,
     listen: UdpSocket,
-    forward: SocketAddr,
+    forward: Forward,
     flows: Mutex<HashMap<SocketAddr, Arc<Flow>>>,
     lines: [Line; 2],
 }
 
-/// Relays datagrams between clients of `listen` and `forward` until the link stops.
-pub fn serve(link: Arc<Link>, listen: UdpSocket, forward: SocketAddr) -> std::io::Result<()> {
+/// Relays datagrams between clients of `listen` and `forward` until the link stops (a name is
+/// resolved again for each new flow).
+pub fn serve(
+    link: Arc<Link>,
+    listen: UdpSocket,
+    forward: impl Into<Forward>,
+) -> std::io::Result<()> {
+    let forward = forward.into();
     listen.set_read_timeout(Some(Duration::from_millis(100)))?;
     let relay = Arc::new(Relay {
         link,
@@ -132,19 +139,17 @@ fn flow_for(relay: &Arc<Relay>, client: SocketAddr) -> Option<Arc<Flow>> {
         lock(&relay.link.conn_counts).refused_during_reset += 1;
         return None;
     }
-    let bind: SocketAddr = if relay.forward.is_ipv4() {
+    let forward = relay.forward.addr();
+    let bind: SocketAddr = if forward.is_ipv4() {
         ([0, 0, 0, 0], 0).into()
     } else {
         (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
     };
-    let upstream = match UdpSocket::bind(bind).and_then(|s| s.connect(relay.forward).map(|_| s)) {
+    let upstream = match UdpSocket::bind(bind).and_then(|s| s.connect(forward).map(|_| s)) {
         Ok(s) => s,
         Err(e) => {
             lock(&relay.link.conn_counts).upstream_failed += 1;
-            tracing::error!(
-                "cannot open a socket to the forward endpoint udp/{}: {e}",
-                relay.forward
-            );
+            tracing::error!("cannot open a socket to the forward endpoint udp/{forward}: {e}");
             return None;
         }
     };
@@ -155,10 +160,7 @@ fn flow_for(relay: &Arc<Relay>, client: SocketAddr) -> Option<Arc<Flow>> {
         alive: AtomicBool::new(true),
     });
     let id = relay.link.register(flow.clone());
-    tracing::info!(
-        "client {client} <-> udp/{}: relaying (flow {id})",
-        relay.forward
-    );
+    tracing::info!("client {client} <-> udp/{forward}: relaying (flow {id})");
     flows.insert(client, flow.clone());
     let (r, f) = (relay.clone(), flow.clone());
     std::thread::spawn(move || {
@@ -174,7 +176,7 @@ fn flow_for(relay: &Arc<Relay>, client: SocketAddr) -> Option<Arc<Flow>> {
                 // ICMP port unreachable while the server is down: keep the flow.
                 Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {}
                 Err(e) => {
-                    tracing::warn!("flow {id}: receiving from udp/{}: {e}", r.forward);
+                    tracing::warn!("flow {id}: receiving from udp/{forward}: {e}");
                     std::thread::sleep(Duration::from_millis(10));
                 }
             }

@@ -21,7 +21,8 @@ use std::time::{Duration, Instant};
 
 use teleop_relay::link::{Link, UP, tcp_retransmit_after};
 use teleop_relay::model::{
-    Carriage, Distribution, Fate, GilbertElliott, Impairment, Rate, Shaper, tcp_loss_recovery_s,
+    Carriage, Distribution, Fate, GilbertElliott, Impairment, Rate, Shaper, TcpRecovery,
+    tcp_loss_recovery_s,
 };
 use teleop_relay::profile::{Outage, OutageKind, Profile, Which};
 use teleop_relay::tcp::Framing;
@@ -900,7 +901,38 @@ fn tcp_loss_with_data_behind_it_stalls_about_a_round_trip_not_a_timeout() {
         quantile(&stalls, 0.5)
     );
     assert_eq!(rig.counter(UP, "recovered_fast"), late.len() as u64);
-    assert_eq!(rig.counter(UP, "recovered_by_probe"), 0);
+    assert_eq!(rig.counter(UP, "recovered_by_timer"), 0);
+}
+
+#[test]
+fn tcp_loss_in_rto_mode_stalls_every_loss_for_a_timeout() {
+    let _s = serial();
+    // The pessimistic model: each lost frame arrives one RTO (200 ms) after it was due.
+    let (d, seed, n) = (5.0, 11, 400);
+    let imp = Impairment {
+        delay_ms: d,
+        loss: 0.02,
+        tcp_loss_recovery: TcpRecovery::Rto,
+        ..impairment()
+    };
+    let lost = lost_on_stream(&imp, seed, n);
+    let rig = tcp_rig(imp, seed);
+    let (sent, rx) = tcp_exchange(&rig, n, 100, Duration::from_millis(2));
+    assert_eq!(rx.len() as u64, n);
+    let stalls: Vec<f64> = lost
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| **l)
+        .map(|(i, _)| (rx[i].recv_s - sent[i]) * 1e3)
+        .collect();
+    eprintln!(
+        "tcp loss, rto mode: {} lost, one-way {stalls:.1?} ms",
+        stalls.len()
+    );
+    assert!(!stalls.is_empty());
+    assert!(stalls.iter().all(|s| *s >= d + 200.0 - 0.5), "{stalls:?}");
+    assert_eq!(rig.counter(UP, "recovered_by_timer"), stalls.len() as u64);
+    assert_eq!(rig.counter(UP, "recovered_fast"), 0);
 }
 
 #[test]
@@ -931,7 +963,7 @@ fn tcp_tail_loss_waits_for_the_probe() {
             .iter()
             .all(|f| (f.recv_s - f.sent_s) * 1e3 < d + 40.0)
     );
-    assert_eq!(rig.counter(UP, "recovered_by_probe"), 1);
+    assert_eq!(rig.counter(UP, "recovered_by_timer"), 1);
 }
 
 #[test]
