@@ -4,7 +4,7 @@
 #   RELAY_PRESET=cellular LINK_RTT_MS=200 docker-compose -f docker/compose.relay.yml up
 # Summaries and MCAP recordings (and the relay's summary) land in docker/out/ (bind mount).
 #
-# RELAY_PRESET         a shipped profile: wifi (default), cellular, congested, satellite,
+# RELAY_PRESET         a shipped profile: wifi (default), campus, cellular, congested, satellite,
 #                      intercontinental (teleop-relay --preset)
 # RELAY_CUT_AT_S/_FOR_S a scheduled cut of both directions (default: at 3600 s, i.e. none)
 # RELAY_CUT_KIND       partition (default: silent, sockets stay up) or reset

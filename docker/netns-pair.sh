@@ -12,10 +12,16 @@
 #   TRANSPORT=udp                              # zenoh over UDP instead of TCP
 #   CUT_SIDE=slave                             # set the slave's veth end down instead
 #   MAX_HOLD_MS=1000                           # also fail if the HOLD lasts longer than this
+#   RELAY=1 RELAY_ARGS="--delay-ms 20 --loss 0.01"   # through teleop-relay in a third namespace
 #
-# Latency injection is NOT available: this kernel is built without sch_netem
-# (CONFIG_NET_SCH_NETEM is not set, no modules), so `tc qdisc ... netem delay` fails with
-# "Specified qdisc kind is unknown". Only cuts (link down/up) are exercised.
+# This kernel is built without sch_netem (`tc qdisc ... netem delay` fails with "Specified
+# qdisc kind is unknown"), so delay, jitter and loss come from teleop-relay: with RELAY=1 the
+# relay runs in its own namespace between two veth pairs (slave 10.200.0.1 <-> 10.200.0.2
+# relay 10.200.0.5 <-> 10.200.0.6 master), listens on 10.200.0.5:7448 and forwards to the
+# slave; the master dials the relay, so every byte crosses two real interfaces and the relay,
+# with RELAY_ARGS (default `--delay-ms 10`) as its impairment. The cut is still `ip link set
+# down` of a veth end (the master's: between master and relay; the slave's: between relay and
+# slave), and the relay's summary (relay.json) is checked for the delay it applied.
 # Outputs: docker/netns-out/{slave,master}.{json,mcap,log}.
 set -euo pipefail
 
@@ -33,14 +39,19 @@ max_hold_ms="${MAX_HOLD_MS:-}"    # optional bound on the HOLD the cut causes (r
 detect_max_ms="${DETECT_MAX_MS:-20}"   # the slave's watchdog_budget_ms (the budget in force
                                        # when the slave found the host too noisy: its link rule)
 jump_max_m="${JUMP_MAX_M:-0.001}"
+relay="${RELAY:-}"
+relay_args="${RELAY_ARGS:---delay-ms 10}"
 
 [[ $(id -u) == 0 ]] || { echo "netns-pair.sh: must run as root (ip netns)" >&2; exit 2; }
 
 id="$$"
 ns_s="teleop-slave-$id"
 ns_m="teleop-master-$id"
+ns_r="teleop-relay-$id"
 if_s="vs$id"; if_m="vm$id"          # <= 15 characters
+if_rs="vrs$id"; if_rm="vrm$id"      # the relay's two ends
 addr_s=10.200.0.1; addr_m=10.200.0.2
+addr_rs=10.200.0.2; addr_rm=10.200.0.5; addr_mr=10.200.0.6
 pids=()
 
 cleanup() {
@@ -48,28 +59,46 @@ cleanup() {
     for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
     ip netns del "$ns_s" 2>/dev/null || true   # deleting a namespace deletes its veth end
     ip netns del "$ns_m" 2>/dev/null || true
+    ip netns del "$ns_r" 2>/dev/null || true
 }
 trap cleanup EXIT INT TERM
 
 if [[ -z "${SKIP_CARGO:-}" ]]; then
-    (cd "$root" && cargo build --release -p master-station -p slave-station)
+    (cd "$root" && cargo build --release -p master-station -p slave-station -p teleop-relay)
 fi
-for b in slave-station master-station; do
+for b in slave-station master-station ${relay:+teleop-relay}; do
     [[ -x "$bin/$b" ]] || { echo "netns-pair.sh: $bin/$b missing" >&2; exit 2; }
 done
 
 ip netns add "$ns_s"
 ip netns add "$ns_m"
-ip link add "$if_s" netns "$ns_s" type veth peer name "$if_m" netns "$ns_m"
-ip -n "$ns_s" addr add "$addr_s/30" dev "$if_s"
-ip -n "$ns_m" addr add "$addr_m/30" dev "$if_m"
+if [[ -z "$relay" ]]; then
+    ip link add "$if_s" netns "$ns_s" type veth peer name "$if_m" netns "$ns_m"
+    ip -n "$ns_s" addr add "$addr_s/30" dev "$if_s"
+    ip -n "$ns_m" addr add "$addr_m/30" dev "$if_m"
+    dial="$transport/$addr_s:7447"
+    topology="$ns_s ($addr_s) <-veth-> $ns_m ($addr_m)"
+else
+    ip netns add "$ns_r"
+    ip link add "$if_s" netns "$ns_s" type veth peer name "$if_rs" netns "$ns_r"
+    ip link add "$if_rm" netns "$ns_r" type veth peer name "$if_m" netns "$ns_m"
+    ip -n "$ns_s" addr add "$addr_s/30" dev "$if_s"
+    ip -n "$ns_r" addr add "$addr_rs/30" dev "$if_rs"
+    ip -n "$ns_r" addr add "$addr_rm/30" dev "$if_rm"
+    ip -n "$ns_m" addr add "$addr_mr/30" dev "$if_m"
+    ip -n "$ns_r" link set lo up
+    ip -n "$ns_r" link set "$if_rs" up
+    ip -n "$ns_r" link set "$if_rm" up
+    dial="$transport/$addr_rm:7448"
+    topology="$ns_s ($addr_s) <-veth-> $ns_r ($addr_rs | $addr_rm, teleop-relay $relay_args) <-veth-> $ns_m ($addr_mr)"
+fi
 for ns in "$ns_s" "$ns_m"; do ip -n "$ns" link set lo up; done
 ip -n "$ns_s" link set "$if_s" up
 ip -n "$ns_m" link set "$if_m" up
 
 mkdir -p "$out"
-rm -f "$out"/{slave,master}.{json,mcap,log}
-echo "== netns-pair: $ns_s ($addr_s) <-veth-> $ns_m ($addr_m); slave ${slave_duration} s," \
+rm -f "$out"/{slave,master,relay}.{json,mcap,log}
+echo "== netns-pair: $topology; slave ${slave_duration} s," \
      "master ${master_duration} s, $transport, cut ${cut_ms} ms at t=${cut_at} s"
 
 ip netns exec "$ns_s" "$bin/slave-station" --listen "$transport/$addr_s:7447" \
@@ -77,8 +106,16 @@ ip netns exec "$ns_s" "$bin/slave-station" --listen "$transport/$addr_s:7447" \
     >"$out/slave.log" 2>&1 &
 pids+=($!); slave_pid=$!
 t0=$(date +%s.%N)
+if [[ -n "$relay" ]]; then
+    # shellcheck disable=SC2086 # RELAY_ARGS is a list of flags
+    ip netns exec "$ns_r" "$bin/teleop-relay" --listen "$transport/$addr_rm:7448" \
+        --forward "$transport/$addr_s:7447" $relay_args \
+        --duration "$((slave_duration + 2))" --summary "$out/relay.json" \
+        >"$out/relay.log" 2>&1 &
+    pids+=($!); relay_pid=$!
+fi
 sleep 0.3
-ip netns exec "$ns_m" "$bin/master-station" --connect "$transport/$addr_s:7447" \
+ip netns exec "$ns_m" "$bin/master-station" --connect "$dial" \
     --duration "$master_duration" --summary "$out/master.json" --record "$out/master.mcap" \
     >"$out/master.log" 2>&1 &
 pids+=($!); master_pid=$!
@@ -104,6 +141,7 @@ printf '== %s end down at t=%.3f s (slave clock origin, +-~5 ms), restored after
 slave_rc=0; master_rc=0
 wait "$master_pid" || master_rc=$?
 wait "$slave_pid" || slave_rc=$?
+if [[ -n "$relay" ]]; then wait "$relay_pid" || { echo "FAIL: the relay exited non-zero"; slave_rc=1; }; fi
 pids=()
 echo "== exit codes: slave $slave_rc, master $master_rc"
 echo "== slave output"; cat "$out/slave.log"
@@ -173,6 +211,23 @@ echo "== slave.json digest"
 jq -c '{tracking_error_m, hold, setpoint_age_us: .link.latency_us, seq_gaps: .link.seq_gaps,
         transitions: [.state_transitions[] | "\(.t_s)s \(.from)->\(.to) (\(.reason))"]}' \
     "$out/slave.json"
+if [[ -n "$relay" ]]; then
+    echo "== relay.json digest"
+    jq -c '.directions | {up, down} | map_values({chunks_in, chunks_out, lost_random,
+            stalled_by_loss, delay_ms: (.delay_ms | {p50, p99, max})})' "$out/relay.json"
+    want_ms="$(jq -r '.in_force_at_end[0].delay_ms // 0' "$out/relay.json")"
+    for dir in up down; do
+        if ! jq -e --arg d "$dir" --argjson ms "$want_ms" \
+                '.directions[$d].chunks_out > 0 and .directions[$d].delay_ms.p50 >= $ms' \
+                "$out/relay.json" >/dev/null; then
+            echo "FAIL: the relay did not forward $dir with its $want_ms ms"; fail=1
+        fi
+    done
+    if ! jq -e --argjson ms "$want_ms" '.link.latency_us.p50 >= 2000 * $ms' \
+            "$out/master.json" >/dev/null; then
+        echo "FAIL: the master's round trip p50 is under twice the relay's $want_ms ms"; fail=1
+    fi
+fi
 echo "== master.json digest"
 jq -c '{round_trip_us: .link.latency_us, seq_gaps: .link.seq_gaps, slave_liveliness_lost,
         transitions: [.state_transitions[] | "\(.t_s)s \(.from)->\(.to) (\(.reason))"]}' \

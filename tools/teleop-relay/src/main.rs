@@ -41,7 +41,7 @@ struct Cli {
     /// Profile file (TOML): both directions, outages and changes over time.
     #[arg(long, value_name = "FILE.toml", conflicts_with = "preset")]
     profile: Option<PathBuf>,
-    /// A shipped profile: wifi, cellular, congested, satellite, intercontinental.
+    /// A shipped profile: wifi, campus, cellular, congested, satellite, intercontinental.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
     /// Fixed one-way delay, ms (both directions).

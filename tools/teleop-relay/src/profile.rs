@@ -46,6 +46,7 @@ use crate::model::{Distribution, GilbertElliott, Impairment, Rate, TcpRecovery};
 /// The shipped presets: name, TOML text.
 pub const PRESETS: &[(&str, &str)] = &[
     ("wifi", include_str!("../presets/wifi.toml")),
+    ("campus", include_str!("../presets/campus.toml")),
     ("cellular", include_str!("../presets/cellular.toml")),
     ("congested", include_str!("../presets/congested.toml")),
     ("satellite", include_str!("../presets/satellite.toml")),
@@ -87,7 +88,7 @@ pub enum ProfileError {
     },
     /// No such preset.
     #[error(
-        "no preset named {0:?} (presets: wifi, cellular, congested, satellite, intercontinental)"
+        "no preset named {0:?} (presets: wifi, campus, cellular, congested, satellite, intercontinental)"
     )]
     NoPreset(String),
     /// A `KEY=VALUE` setting that cannot be applied.

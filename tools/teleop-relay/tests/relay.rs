@@ -1410,6 +1410,7 @@ fn binary_rejects_bad_flags_and_profiles_naming_them() {
     let text = String::from_utf8_lossy(&out.stdout);
     for name in [
         "wifi",
+        "campus",
         "cellular",
         "congested",
         "satellite",
