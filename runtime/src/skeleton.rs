@@ -369,6 +369,76 @@ fn state_of(index: u8) -> TeleopState {
     TeleopState::ALL[usize::from(index).min(TeleopState::ALL.len() - 1)]
 }
 
+/// How long an input may stay silent before its subscriber is declared again.
+pub const REDECLARE_AFTER: Duration = Duration::from_secs(1);
+
+/// A task that ends when this is dropped.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+async fn declare_input(
+    session: &zenoh::Session,
+    key: &str,
+    on_sample: &Arc<dyn Fn(zenoh::sample::Sample) + Send + Sync>,
+) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
+    let f = Arc::clone(on_sample);
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| f(sample))
+        .await
+}
+
+/// Declares the subscriber of `key` again whenever nothing came on it for a whole
+/// [`REDECLARE_AFTER`]. Over a UDP link zenoh sends its declarations once, without
+/// retransmission: a lost one leaves the peer's publisher without a route to this subscriber
+/// for the session's life (the pair never engages: seen at 20 % loss). A fresh declaration
+/// goes out again; when the silence has another cause (a cut, a stopped peer) it is a
+/// harmless message. Logged once per silent stretch, counted in `redeclared`.
+async fn redeclare_while_silent(
+    session: zenoh::Session,
+    key: String,
+    on_sample: Arc<dyn Fn(zenoh::sample::Sample) + Send + Sync>,
+    subscriber: zenoh::pubsub::Subscriber<()>,
+    heard: Arc<AtomicU64>,
+    counters: Arc<RxCounters>,
+) {
+    let mut subscriber = Some(subscriber);
+    let mut last = heard.load(Ordering::Relaxed);
+    let mut logged = false;
+    loop {
+        tokio::time::sleep(REDECLARE_AFTER).await;
+        let now = heard.load(Ordering::Relaxed);
+        if now != last {
+            (last, logged) = (now, false);
+            continue;
+        }
+        // The old one first: two at once would hand the gate each sample twice.
+        drop(subscriber.take());
+        match declare_input(&session, &key, &on_sample).await {
+            Ok(s) => {
+                subscriber = Some(s);
+                counters.redeclared.fetch_add(1, Ordering::Relaxed);
+                if !logged {
+                    tracing::info!(
+                        "nothing on {key} for {:.1} s: declared its subscriber again (a \
+                         declaration lost on a lossy link is not sent again otherwise); again \
+                         every {:.1} s while it stays silent",
+                        REDECLARE_AFTER.as_secs_f64(),
+                        REDECLARE_AFTER.as_secs_f64()
+                    );
+                    logged = true;
+                }
+            }
+            Err(e) => tracing::warn!("declaring the subscriber of {key} again: {e}"),
+        }
+    }
+}
+
 /// A station process being set up: its stop flag, zenoh session and recorder, and what
 /// keeps its subscribers and threads alive.
 pub struct Station {
@@ -523,10 +593,11 @@ impl Station {
             log_decode_error,
             ..
         } = spec;
-        let subscriber = self
-            .session
-            .declare_subscriber(&key)
-            .callback(move |sample| {
+        let heard = Arc::new(AtomicU64::new(0));
+        let heard_in = Arc::clone(&heard);
+        let on_sample: Arc<dyn Fn(zenoh::sample::Sample) + Send + Sync> =
+            Arc::new(move |sample: zenoh::sample::Sample| {
+                heard_in.fetch_add(1, Ordering::Relaxed);
                 let arrival = Arrival {
                     mono_ns: crate::rt::monotonic_ns(),
                     unix_ns: unix_time_ns(),
@@ -575,10 +646,19 @@ impl Station {
                         }
                     }
                 }
-            })
+            });
+        let subscriber = declare_input(&self.session, &key, &on_sample)
             .await
             .map_err(StationError::with(format!("subscribing to {key}")))?;
-        self.keep.push(Box::new(subscriber));
+        let redeclare = tokio::spawn(redeclare_while_silent(
+            self.session.clone(),
+            key,
+            on_sample,
+            subscriber,
+            heard,
+            Arc::clone(&counters),
+        ));
+        self.keep.push(Box::new(AbortOnDrop(redeclare)));
         if self.main_rx.is_none() {
             self.main_rx = Some(Arc::clone(&counters));
         }
@@ -926,6 +1006,7 @@ impl<S> Finished<S> {
             rejected_by: self.rx.rejected_by(),
             seq_gaps: self.rx.seq_gaps.load(Ordering::Relaxed),
             delay_rebaselines: self.rx.delay_rebaselines.load(Ordering::Relaxed),
+            redeclared: self.rx.redeclared.load(Ordering::Relaxed),
             latency_us,
         }
     }

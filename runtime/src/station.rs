@@ -328,6 +328,9 @@ pub struct RxCounters {
     seen: [AtomicU64; (SEQ_WINDOW / 64) as usize],
     /// Times the staleness filter took a steadily longer delay as the new normal.
     pub delay_rebaselines: AtomicU64,
+    /// Times the subscriber was declared again after a silent period (see
+    /// `Station::input`: a declaration lost on a lossy UDP link is not sent again).
+    pub redeclared: AtomicU64,
     /// Largest delivery excess since the link-traffic report last took it, ns (see
     /// [`Self::take_window_delivery_excess_ns`]).
     window_delivery_excess_ns: AtomicU64,
@@ -444,6 +447,8 @@ pub struct LinkSummary {
     pub seq_gaps: u64,
     /// Times the staleness filter took a steadily longer delay as the new normal.
     pub delay_rebaselines: u64,
+    /// Times the main input's subscriber was declared again after a silent period.
+    pub redeclared: u64,
     /// Master: setpoint -> acknowledging slave-state round trip. Slave: age of each applied
     /// setpoint. Microseconds.
     pub latency_us: Percentiles,
