@@ -157,6 +157,7 @@ enum Action {
 enum Who {
     Master,
     Slave,
+    Relay,
 }
 
 /// The slave outlives the master by this much (it stops by itself after it).
@@ -189,24 +190,26 @@ pub fn run(s: &Scenario, dir: &Path) -> Result<RunFiles> {
         .0
         .wait_listening(w.slave_port, Duration::from_secs(20))?;
     let proto = s.transport.as_str();
-    let relay_args: Vec<String> = [
-        "--listen".to_owned(),
-        format!("{proto}/127.0.0.1:{}", w.relay_port),
-        "--forward".to_owned(),
-        format!("{proto}/127.0.0.1:{}", w.slave_port),
-        "--profile".to_owned(),
-        dir.join("relay.toml").display().to_string(),
-        "--seed".to_owned(),
-        "7".to_owned(),
-        "--control".to_owned(),
-        w.control.to_string(),
-        "--summary".to_owned(),
-        dir.join("relay.json").display().to_string(),
-        "--duration".to_owned(),
-        format!("{:.3}", slave_s + 2.0),
-    ]
-    .into();
-    let mut relay = Station::start("teleop-relay", "relay", &relay_args, dir)?;
+    let relay_args = |left_s: f64| -> Vec<String> {
+        [
+            "--listen".to_owned(),
+            format!("{proto}/127.0.0.1:{}", w.relay_port),
+            "--forward".to_owned(),
+            format!("{proto}/127.0.0.1:{}", w.slave_port),
+            "--profile".to_owned(),
+            dir.join("relay.toml").display().to_string(),
+            "--seed".to_owned(),
+            "7".to_owned(),
+            "--control".to_owned(),
+            w.control.to_string(),
+            "--summary".to_owned(),
+            dir.join("relay.json").display().to_string(),
+            "--duration".to_owned(),
+            format!("{:.3}", left_s),
+        ]
+        .into()
+    };
+    let mut relay = Station::start("teleop-relay", "relay", &relay_args(slave_s + 2.0), dir)?;
     wait_control(&mut relay, w.control)?;
 
     let schedule = schedule(s);
@@ -236,6 +239,7 @@ pub fn run(s: &Scenario, dir: &Path) -> Result<RunFiles> {
                 let p = match who {
                     Who::Master => &masters.last().context("no master")?.0,
                     Who::Slave => &slaves.last().context("no slave")?.0,
+                    Who::Relay => &relay,
                 };
                 noisy_host::send_process_signal(p.child.id(), sig)
                     .with_context(|| format!("signalling {}", p.name))?;
@@ -248,6 +252,13 @@ pub fn run(s: &Scenario, dir: &Path) -> Result<RunFiles> {
                     Station::start("master-station", &name, &args, dir)?,
                     unix_ns(),
                 ));
+            }
+            Action::Restart(Who::Relay) => {
+                // The same ports and summary file (a killed relay writes none); reaped first.
+                let _ = relay.child.wait();
+                let left = (slave_s + 2.0 - at_s).max(3.0);
+                relay = Station::start("teleop-relay", "relay-2", &relay_args(left), dir)?;
+                wait_control(&mut relay, w.control)?;
             }
             Action::Restart(Who::Slave) => {
                 let name = format!("slave-{}", slaves.len() + 1);
@@ -403,6 +414,13 @@ fn schedule(s: &Scenario) -> Vec<(usize, f64, Action)> {
             } => {
                 out.push((i, at_s, Action::Signal(Who::Slave, ProcessSignal::Kill)));
                 out.push((i, at_s + restart_after_s, Action::Restart(Who::Slave)));
+            }
+            Fault::KillRelay {
+                at_s,
+                restart_after_s,
+            } => {
+                out.push((i, at_s, Action::Signal(Who::Relay, ProcessSignal::Kill)));
+                out.push((i, at_s + restart_after_s, Action::Restart(Who::Relay)));
             }
         }
     }

@@ -195,6 +195,14 @@ pub enum Fault {
         /// Restart delay, s.
         restart_after_s: f64,
     },
+    /// SIGKILL to the relay (both stations' link goes with it), a new relay on the same ports
+    /// `restart_after_s` later: for the stations, a link cut.
+    KillRelay {
+        /// When, s.
+        at_s: f64,
+        /// Restart delay, s.
+        restart_after_s: f64,
+    },
 }
 
 impl Fault {
@@ -206,7 +214,8 @@ impl Fault {
             | Self::DelayStep { at_s, .. }
             | Self::KillMaster { at_s, .. }
             | Self::PauseMaster { at_s, .. }
-            | Self::RestartSlave { at_s, .. } => at_s,
+            | Self::RestartSlave { at_s, .. }
+            | Self::KillRelay { at_s, .. } => at_s,
         }
     }
 
@@ -227,6 +236,10 @@ impl Fault {
                 restart_after_s,
             }
             | Self::RestartSlave {
+                at_s,
+                restart_after_s,
+            }
+            | Self::KillRelay {
                 at_s,
                 restart_after_s,
             } => at_s + restart_after_s,
@@ -268,6 +281,9 @@ impl Fault {
             Self::RestartSlave {
                 restart_after_s, ..
             } => format!("slave SIGKILL, restart after {restart_after_s} s"),
+            Self::KillRelay {
+                restart_after_s, ..
+            } => format!("relay SIGKILL, restart after {restart_after_s} s"),
         }
     }
 }
@@ -526,6 +542,17 @@ pub fn matrix(quick: bool) -> Vec<Scenario> {
             s.expect = Expect::HoldAndRecover;
             out.push(s);
         }
+    }
+    // The relay itself killed (SIGKILL) and restarted 1 s later: a link cut, nothing worse.
+    let transports: &[Transport] = if quick { &[Tcp] } else { &[Tcp, Udp] };
+    for &t in transports {
+        let mut s = Scenario::new(format!("{}-relay-kill", t.as_str()), t, Mode::Tmi, faulted);
+        s.faults.push(Fault::KillRelay {
+            at_s: at,
+            restart_after_s: 1.0,
+        });
+        s.expect = Expect::HoldAndRecover;
+        out.push(s);
     }
     if !quick {
         // The other mode on impaired links too.

@@ -25,6 +25,7 @@ const TESTED: &[&str] = &[
     "tcp-master-kill-tmi",
     "tcp-master-pause-tmi",
     "tcp-slave-restart-tmi",
+    "tcp-relay-kill",
 ];
 
 fn quick(name: &str) -> Result<()> {
@@ -142,4 +143,9 @@ fn a_paused_master_holds_the_slave_and_resumes() -> Result<()> {
 #[test]
 fn a_restarted_slave_comes_back() -> Result<()> {
     quick("tcp-slave-restart-tmi")
+}
+
+#[test]
+fn a_killed_relay_is_a_link_cut_and_nothing_worse() -> Result<()> {
+    quick("tcp-relay-kill")
 }
