@@ -595,8 +595,8 @@ impl Station {
         } = spec;
         let heard = Arc::new(AtomicU64::new(0));
         let heard_in = Arc::clone(&heard);
-        let on_sample: Arc<dyn Fn(zenoh::sample::Sample) + Send + Sync> =
-            Arc::new(move |sample: zenoh::sample::Sample| {
+        let on_sample: Arc<dyn Fn(zenoh::sample::Sample) + Send + Sync> = Arc::new(
+            move |sample: zenoh::sample::Sample| {
                 heard_in.fetch_add(1, Ordering::Relaxed);
                 let arrival = Arrival {
                     mono_ns: crate::rt::monotonic_ns(),
@@ -646,7 +646,8 @@ impl Station {
                         }
                     }
                 }
-            });
+            },
+        );
         let subscriber = declare_input(&self.session, &key, &on_sample)
             .await
             .map_err(StationError::with(format!("subscribing to {key}")))?;
