@@ -33,6 +33,11 @@
 //! 3. **bare B**: the ping-pong again, so a change of machine load during the run shows as a
 //!    difference between A and B. The bare figures pool A and B.
 //!
+//! With the `router` variant the stations of that phase are both zenoh clients of a
+//! `teleop-bench router` process (`router.rs`), and the run has a fourth phase after bare A,
+//! **bare via router**: the same ping-pong, ping and pong both clients of a router of their
+//! own, so that the router's cost shows for zenoh alone and for the stations side by side.
+//!
 //! The station round trip minus the slave's tick wait is computed **sample by sample**: the
 //! master's per-setpoint round trip joined by setpoint `seq` with the slave's tick wait of the
 //! same setpoint. The binaries are found next to this executable (`target/<profile>/`).
@@ -52,7 +57,7 @@ use protocol::{
     JointVec, MAX_MESSAGE_LEN, Message, Setpoint, SlaveState, Spd2, TeleopState, decode_as, encode,
 };
 use serde::Serialize;
-use station_runtime::net::{NetArgs, Transport};
+use station_runtime::net::{Mode, NetArgs, Transport};
 use station_runtime::probe::{RoundTrips, read_round_trips, read_slave_samples, write_round_trips};
 use station_runtime::recorder::unix_time_ns;
 use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
@@ -60,6 +65,8 @@ use station_runtime::station::{init_tracing, station_tokio_runtime, stop_on_sign
 use teleop::stats::{LatencyHistogram, Percentiles};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
+
+mod router;
 
 /// Station round trip vs bare Zenoh ping-pong, side by side.
 #[derive(Debug, Parser)]
@@ -81,6 +88,9 @@ enum Command {
     /// Internal: the bare pong side (listens, answers from its subscriber callback).
     #[command(hide = true)]
     Pong(PongArgs),
+    /// A Zenoh router (stations in `--mode client` connect to it; the `router` variant's):
+    /// listens on `--listen`, multicast scouting off, until SIGINT/SIGTERM or `--duration`.
+    Router(router::RouterArgs),
 }
 
 #[derive(Debug, Clone, Args)]
@@ -118,7 +128,10 @@ struct RunArgs {
     /// with it: the `[publisher] cpus = "control"` default), `pinned-apart` (the control
     /// threads pinned as in `pinned`, the publisher threads not: `cpus = "inherit"`), `shared`
     /// (both stations' control and publisher threads on the slave's CPU), `unlocked` (the
-    /// defaults with the slave's loop free-running: `phase_lock_wait_us = 0`).
+    /// defaults with the slave's loop free-running: `phase_lock_wait_us = 0`), `router` (the
+    /// defaults, but both stations in `--mode client` connected to a `teleop-bench router`
+    /// process instead of to each other; the run then also measures the bare ping-pong through
+    /// such a router).
     #[arg(long, value_delimiter = ',', default_value = "default,unlocked")]
     variants: Vec<Variant>,
     /// Zenoh transport of every session of the run, bare and stations alike (the stations'
@@ -145,6 +158,8 @@ enum Variant {
     Shared,
     /// Defaults, but the slave's loop free-running (`phase_lock_wait_us = 0`).
     Unlocked,
+    /// Defaults, but both stations zenoh clients of a `teleop-bench router` process.
+    Router,
 }
 
 impl Variant {
@@ -155,6 +170,7 @@ impl Variant {
             Self::PinnedApart => "pinned-apart",
             Self::Shared => "shared",
             Self::Unlocked => "unlocked",
+            Self::Router => "router",
         }
     }
 
@@ -207,6 +223,9 @@ impl Variant {
 struct PingArgs {
     #[arg(long)]
     connect: String,
+    /// Zenoh mode (peer unless given: `client` through a router).
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
     #[arg(long, value_enum)]
     transport: Transport,
     #[arg(long)]
@@ -224,8 +243,14 @@ struct PingArgs {
 
 #[derive(Debug, Args)]
 struct PongArgs {
+    /// Where it listens (peer to peer), or
+    #[arg(long, required_unless_present = "connect")]
+    listen: Option<String>,
+    /// the router it connects to (with `--mode client`).
     #[arg(long)]
-    listen: String,
+    connect: Option<String>,
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
     #[arg(long, value_enum)]
     transport: Transport,
     #[arg(long)]
@@ -246,6 +271,7 @@ fn main() -> Result<()> {
     match cli.command {
         Some(Command::Ping(a)) => tokio_rt()?.block_on(ping(a)),
         Some(Command::Pong(a)) => tokio_rt()?.block_on(pong(a)),
+        Some(Command::Router(a)) => tokio_rt()?.block_on(router::router(a)),
         Some(Command::Run(a)) => run(&a),
         None => run(&cli.run),
     }
@@ -300,6 +326,7 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 
 async fn ping(a: PingArgs) -> Result<()> {
     let net = NetArgs {
+        mode: a.mode,
         connect: vec![a.connect.clone()],
         transport: Some(a.transport),
         cfg: a.cfg.clone(),
@@ -387,7 +414,9 @@ async fn pong(a: PongArgs) -> Result<()> {
     let stop = StopFlag::new();
     stop_on_signals(stop.clone())?;
     let net = NetArgs {
-        listen: vec![a.listen.clone()],
+        mode: a.mode,
+        listen: a.listen.iter().cloned().collect(),
+        connect: a.connect.iter().cloned().collect(),
         transport: Some(a.transport),
         cfg: a.cfg.clone(),
         ..NetArgs::default()
@@ -494,52 +523,132 @@ fn with_cfg(a: &RunArgs, mut args: Vec<String>) -> Vec<String> {
     args
 }
 
-/// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up, and the put
-/// durations of ping and pong.
-fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentiles, Percentiles)> {
+/// Starts `teleop-bench router` on `tcp/127.0.0.1:<free port>` with the run's zenoh flags,
+/// living at most `lifetime_s`, and waits until it says it listens (its first line); returns it
+/// and its port.
+fn start_router(a: &RunArgs, dir: &Path, tag: &str, lifetime_s: f64) -> Result<(Reaped, u16)> {
     let port = free_port()?;
-    let key = format!("bench/{}_{tag}", std::process::id());
-    let total = a.warmup + a.duration;
-    let mut pong = Reaped(start_self(
-        &format!("pong-{tag}"),
+    let name = format!("router-{tag}");
+    let mut router = Reaped(start_self(
+        &name,
         &with_cfg(
             a,
             vec![
-                "pong".into(),
+                "router".into(),
                 "--listen".into(),
                 format!("tcp/127.0.0.1:{port}"),
-                "--key".into(),
-                key.clone(),
                 "--duration".into(),
-                (total + 20.0).to_string(),
-                "--put-out".into(),
-                dir.join(format!("pong-{tag}.put.json"))
-                    .display()
-                    .to_string(),
+                lifetime_s.to_string(),
             ],
         ),
         dir,
     )?);
+    let stdout = dir.join(format!("{name}.stdout"));
+    let t0 = Instant::now();
+    loop {
+        if std::fs::read_to_string(&stdout).is_ok_and(|s| s.contains("listening on")) {
+            return Ok((router, port));
+        }
+        if let Some(status) = router.0.try_wait()? {
+            let err = std::fs::read_to_string(dir.join(format!("{name}.stderr")));
+            bail!(
+                "teleop-bench router exited with {status}: {}",
+                err.unwrap_or_default()
+            );
+        }
+        if t0.elapsed() > Duration::from_secs(10) {
+            bail!("teleop-bench router did not listen within 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Stops a child of ours with SIGTERM (the way its operator would) and waits for it.
+fn terminate(child: &mut Reaped, timeout: Duration, name: &str) -> Result<()> {
+    let _ = std::process::Command::new("kill")
+        .arg("-TERM")
+        .arg(child.0.id().to_string())
+        .status();
+    wait_child(&mut child.0, timeout, name)
+}
+
+/// CPU time (user + system) of a live process, s (`utime` + `stime` of `/proc/PID/stat`, in
+/// USER_HZ = 100 ticks per second).
+fn process_cpu_s(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            let rest = s.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let t = |i: usize| f.get(i - 3).and_then(|x| x.parse::<f64>().ok());
+            Some((t(14)? + t(15)?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
+}
+
+/// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up, and the put
+/// durations of ping and pong. Peer to peer (pong listens, ping connects), or `via_router`:
+/// both zenoh clients of a `teleop-bench router` of their own.
+fn bare_phase(
+    a: &RunArgs,
+    dir: &Path,
+    tag: &str,
+    via_router: bool,
+) -> Result<(Vec<u64>, Percentiles, Percentiles)> {
+    let key = format!("bench/{}_{tag}", std::process::id());
+    let total = a.warmup + a.duration;
+    let mut router = None;
+    let (pong_net, ping_net): (Vec<String>, Vec<String>) = if via_router {
+        let (r, port) = start_router(a, dir, tag, total + 60.0)?;
+        router = Some(r);
+        let client = vec![
+            "--connect".to_owned(),
+            format!("tcp/127.0.0.1:{port}"),
+            "--mode".to_owned(),
+            "client".to_owned(),
+        ];
+        (client.clone(), client)
+    } else {
+        let port = free_port()?;
+        (
+            vec!["--listen".to_owned(), format!("tcp/127.0.0.1:{port}")],
+            vec!["--connect".to_owned(), format!("tcp/127.0.0.1:{port}")],
+        )
+    };
+    let mut pong_args = vec!["pong".to_owned()];
+    pong_args.extend(pong_net);
+    pong_args.extend([
+        "--key".to_owned(),
+        key.clone(),
+        "--duration".to_owned(),
+        (total + 20.0).to_string(),
+        "--put-out".to_owned(),
+        dir.join(format!("pong-{tag}.put.json"))
+            .display()
+            .to_string(),
+    ]);
+    let mut pong = Reaped(start_self(
+        &format!("pong-{tag}"),
+        &with_cfg(a, pong_args),
+        dir,
+    )?);
     std::thread::sleep(Duration::from_millis(300));
     let out = dir.join(format!("bare-{tag}.csv"));
+    let mut ping_args = vec!["ping".to_owned()];
+    ping_args.extend(ping_net);
+    ping_args.extend([
+        "--key".to_owned(),
+        key,
+        "--duration".to_owned(),
+        total.to_string(),
+        "--rate-hz".to_owned(),
+        a.rate_hz.to_string(),
+        "--out".to_owned(),
+        out.display().to_string(),
+    ]);
     let mut ping = Reaped(start_self(
         &format!("ping-{tag}"),
-        &with_cfg(
-            a,
-            vec![
-                "ping".into(),
-                "--connect".into(),
-                format!("tcp/127.0.0.1:{port}"),
-                "--key".into(),
-                key,
-                "--duration".into(),
-                total.to_string(),
-                "--rate-hz".into(),
-                a.rate_hz.to_string(),
-                "--out".into(),
-                out.display().to_string(),
-            ],
-        ),
+        &with_cfg(a, ping_args),
         dir,
     )?);
     wait_child(
@@ -547,11 +656,10 @@ fn bare_phase(a: &RunArgs, dir: &Path, tag: &str) -> Result<(Vec<u64>, Percentil
         Duration::from_secs_f64(total + 30.0),
         "teleop-bench ping",
     )?;
-    let _ = std::process::Command::new("kill")
-        .arg("-TERM")
-        .arg(pong.0.id().to_string())
-        .status();
-    let _ = wait_child(&mut pong.0, Duration::from_secs(10), "teleop-bench pong");
+    let _ = terminate(&mut pong, Duration::from_secs(10), "teleop-bench pong");
+    if let Some(r) = router.as_mut() {
+        let _ = terminate(r, Duration::from_secs(10), "teleop-bench router");
+    }
     let first = (a.warmup * f64::from(a.rate_hz)) as u64;
     let put = pct(&read_json(&out.with_extension("put.json"))?);
     let pong_put = pct(&read_json(&dir.join(format!("pong-{tag}.put.json")))?);
@@ -576,6 +684,8 @@ struct StationData {
     enabled_s: f64,
     /// The slave station's wall time (it outlives the master), s.
     wall_s: f64,
+    /// The router's CPU time over the phase (the `router` variant), s.
+    router_cpu_s: Option<f64>,
 }
 
 /// `v` as the `&str`s the station launchers take.
@@ -592,7 +702,6 @@ fn station_cpus() -> (usize, usize) {
 }
 
 fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationData> {
-    let port = free_port()?;
     let (mut slave_toml, master_toml) = variant.configs(a.publisher_spin_us);
     if let Some(ms) = a.playout_max_ms {
         slave_toml.push_str(&format!("\n[playout]\nmax_ms = {ms:?}\n"));
@@ -617,13 +726,44 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
         )
     };
     let slave_extra = extra("slave");
+    // Peer to peer, the slave listens and the master connects to it; through a router, both
+    // are clients of one (started first: a zenoh client fails when nothing is there).
+    let mut router = match variant {
+        Variant::Router => Some(start_router(a, dir, "stations", slave_s + 60.0)?),
+        _ => None,
+    };
     let slave_started = std::time::Instant::now();
-    let mut slave = start_slave(dir, port, slave_s, &slave_toml, &strs(&slave_extra))?;
+    let (mut slave, port, client) = match &router {
+        Some((_, port)) => {
+            let cfg = write_file(dir, "slave.toml", &slave_toml)?;
+            let mut args = vec![
+                "--mode".to_owned(),
+                "client".to_owned(),
+                "--connect".to_owned(),
+                format!("tcp/127.0.0.1:{port}"),
+                "--station-config".to_owned(),
+                cfg.display().to_string(),
+                "--duration".to_owned(),
+                slave_s.to_string(),
+                "--summary".to_owned(),
+                dir.join("slave.json").display().to_string(),
+            ];
+            args.extend(slave_extra);
+            let slave = integration_tests::Station::start("slave-station", "slave", &args, dir)?;
+            (slave, *port, vec!["--mode".to_owned(), "client".to_owned()])
+        }
+        None => {
+            let port = free_port()?;
+            let slave = start_slave(dir, port, slave_s, &slave_toml, &strs(&slave_extra))?;
+            (slave, port, Vec::new())
+        }
+    };
     std::thread::sleep(Duration::from_millis(300));
     let mut master_extra = vec![
         "--station-config".to_owned(),
         master_cfg.display().to_string(),
     ];
+    master_extra.extend(client);
     master_extra.extend(extra("master"));
     let mut master = start_master(dir, port, master_s, "master", &strs(&master_extra))?;
     let limit = Duration::from_secs_f64(slave_s + 30.0);
@@ -634,6 +774,14 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
         bail!("slave-station failed\n{}", slave.logs());
     }
     let wall_s = slave_started.elapsed().as_secs_f64();
+    let router_cpu_s = match router.as_mut() {
+        Some((r, _)) => {
+            let cpu = process_cpu_s(r.0.id());
+            terminate(r, Duration::from_secs(10), "teleop-bench router")?;
+            Some(cpu)
+        }
+        None => None,
+    };
     let ms = read_json(&dir.join("master.json"))?;
     let ss = read_json(&dir.join("slave.json"))?;
     let enabled_at = integration_tests::transitions(&ms)
@@ -641,6 +789,12 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
         .find(|t| t.1 == "enabled")
         .map(|t| t.3)
         .with_context(|| format!("the master never reached ENABLED\n{}", master.logs()))?;
+    if !integration_tests::transitions(&ss)
+        .iter()
+        .any(|t| t.1 == "enabled")
+    {
+        bail!("the slave never reached ENABLED\n{}", slave.logs());
+    }
     let first_seq = (enabled_at * f64::from(a.rate_hz)).ceil() as u64 + 1;
     let mut rtt = HashMap::new();
     for r in read_samples(&dir.join("master-samples.csv"), read_round_trips)? {
@@ -668,6 +822,7 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
         slave_summary: ss,
         enabled_s: master_s - enabled_at,
         wall_s,
+        router_cpu_s,
     })
 }
 
@@ -690,6 +845,11 @@ struct RunResult {
     bare_samples: u64,
     bare_a_p50_us: f64,
     bare_b_p50_us: f64,
+    /// The bare ping-pong with both sides clients of a router (runs with the `router`
+    /// variant).
+    bare_router_rtt_us: Option<Percentiles>,
+    /// Station round trip minus tick wait, p50, minus the bare p50 through a router.
+    delta_router_p50_us: f64,
     station_rtt_us: Percentiles,
     station_samples: u64,
     tick_wait_us: Percentiles,
@@ -731,6 +891,9 @@ struct RunResult {
     load_avg_1m: f64,
     /// CPU time of both station processes over the slave's wall time, % of one core.
     station_cpu_pct: f64,
+    /// CPU time of the router process (the `router` variant) over the same time, % of one
+    /// core.
+    router_cpu_pct: f64,
 }
 
 fn pct(v: &serde_json::Value) -> Percentiles {
@@ -763,7 +926,16 @@ fn load_avg() -> f64 {
 /// result per variant, all against the same pooled bare figures.
 fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<Vec<RunResult>> {
     eprintln!("run {i}: bare ping-pong A ({} s)", a.duration);
-    let (bare_a, put_a, pong_put_a) = bare_phase(a, dir, "a")?;
+    let (bare_a, put_a, pong_put_a) = bare_phase(a, dir, "a", false)?;
+    let bare_router = if a.variants.contains(&Variant::Router) {
+        eprintln!(
+            "run {i}: bare ping-pong through a router ({} s)",
+            a.duration
+        );
+        Some(bare_phase(a, dir, "router", true)?.0)
+    } else {
+        None
+    };
     let mut phases = Vec::new();
     for &variant in &a.variants {
         eprintln!(
@@ -779,14 +951,15 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<Vec<RunResult>> {
             .with_context(|| format!("stations, variant {}", variant.name()))?;
         // Both stations' CPU time (user + system, reaped children of this process) over their
         // wall time: ~0.15 s of the phase is spent before the master starts.
-        let station_cpu_s = children_cpu_s() - cpu_before;
+        let station_cpu_s = children_cpu_s() - cpu_before - st.router_cpu_s.unwrap_or(0.0);
         phases.push((variant, st, station_cpu_s, phase_load));
     }
     eprintln!("run {i}: bare ping-pong B ({} s)", a.duration);
-    let (bare_b, put_b, pong_put_b) = bare_phase(a, dir, "b")?;
+    let (bare_b, put_b, pong_put_b) = bare_phase(a, dir, "b", false)?;
     let bare = Bare {
         a: bare_a,
         b: bare_b,
+        router: bare_router,
         put_p50_us: (put_a.p50 + put_b.p50) / 2.0,
         pong_put_p50_us: (pong_put_a.p50 + pong_put_b.p50) / 2.0,
     };
@@ -804,6 +977,8 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<Vec<RunResult>> {
 struct Bare {
     a: Vec<u64>,
     b: Vec<u64>,
+    /// Through a router (with the `router` variant).
+    router: Option<Vec<u64>>,
     put_p50_us: f64,
     pong_put_p50_us: f64,
 }
@@ -828,6 +1003,7 @@ fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -
         }
     }
     let (rtt_minus_wait_us, matched) = hist(diffs);
+    let bare_router_rtt_us = bare.router.as_ref().map(|r| hist(r.iter().copied()).0);
     let (residual_us, _) = hist(residual);
     let (slave_processing_us, _) = hist(st.slave.values().map(|s| s.1));
     let (slave_handover_us, _) = hist(st.slave.values().filter_map(|s| s.2));
@@ -840,6 +1016,8 @@ fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -
         bare_samples,
         bare_a_p50_us: hist(bare_a.iter().copied()).0.p50,
         bare_b_p50_us: hist(bare_b.iter().copied()).0.p50,
+        bare_router_rtt_us,
+        delta_router_p50_us: bare_router_rtt_us.map_or(f64::NAN, |b| rtt_minus_wait_us.p50 - b.p50),
         station_rtt_us,
         station_samples,
         tick_wait_us,
@@ -871,6 +1049,7 @@ fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -
         // Set by the caller: the load when this variant's phase began.
         load_avg_1m: f64::NAN,
         station_cpu_pct: 100.0 * station_cpu_s / st.wall_s,
+        router_cpu_pct: st.router_cpu_s.map_or(f64::NAN, |s| 100.0 * s / st.wall_s),
     }
 }
 
@@ -883,7 +1062,7 @@ struct Metric {
 
 fn metrics(runs: &[RunResult]) -> Vec<Metric> {
     type Get = fn(&RunResult) -> f64;
-    let rows: Vec<(&'static str, Get, Option<f64>)> = vec![
+    let mut rows: Vec<(&'static str, Get, Option<f64>)> = vec![
         ("bare Zenoh RTT p50 (us)", |r| r.bare_rtt_us.p50, None),
         ("bare Zenoh RTT p99 (us)", |r| r.bare_rtt_us.p99, None),
         ("bare Zenoh RTT max (us)", |r| r.bare_rtt_us.max, None),
@@ -1000,6 +1179,39 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
             None,
         ),
     ];
+    if runs.iter().any(|r| r.bare_router_rtt_us.is_some()) {
+        let via_router: [(&'static str, Get, Option<f64>); 5] = [
+            (
+                "bare Zenoh via router RTT p50 (us)",
+                |r| r.bare_router_rtt_us.map_or(f64::NAN, |p| p.p50),
+                None,
+            ),
+            (
+                "bare Zenoh via router RTT p99 (us)",
+                |r| r.bare_router_rtt_us.map_or(f64::NAN, |p| p.p99),
+                None,
+            ),
+            (
+                "bare Zenoh via router RTT max (us)",
+                |r| r.bare_router_rtt_us.map_or(f64::NAN, |p| p.max),
+                None,
+            ),
+            (
+                "(RTT - wait) p50 - bare via router p50 (us)",
+                |r| r.delta_router_p50_us,
+                None,
+            ),
+            (
+                "router process CPU (% of one core)",
+                |r| r.router_cpu_pct,
+                None,
+            ),
+        ];
+        // After the peer-to-peer bare rows.
+        for (k, row) in via_router.into_iter().enumerate() {
+            rows.insert(5 + k, row);
+        }
+    }
     rows.into_iter()
         .map(|(name, get, target)| Metric {
             name,
@@ -1036,8 +1248,18 @@ fn fmt(x: f64) -> String {
 }
 
 /// The headline rows of the side-by-side table of variants.
-const COMPARED: [&str; 13] = [
+const COMPARED: [&str; 25] = [
+    "bare Zenoh RTT p50 (us)",
+    "bare Zenoh RTT p99 (us)",
+    "bare Zenoh via router RTT p50 (us)",
+    "bare Zenoh via router RTT p99 (us)",
+    "station RTT p50 (us)",
+    "station RTT p99 (us)",
+    "slave tick wait p50 (us)",
+    "RTT - tick wait p50 (us)",
+    "RTT - tick wait p99 (us)",
     "(RTT - wait) p50 - bare p50 (us)",
+    "(RTT - wait) p50 - bare via router p50 (us)",
     "(RTT - wait) p50 / bare p50",
     "  slave pub hand-over p50 (us)",
     "  slave pub hand-over p99 (us)",
@@ -1050,6 +1272,8 @@ const COMPARED: [&str; 13] = [
     "master lateness p99 (us)",
     "slave lateness p50 (us)",
     "slave lateness p99 (us)",
+    "stations CPU, both (% of one core)",
+    "router process CPU (% of one core)",
 ];
 
 fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) -> String {
@@ -1085,7 +1309,12 @@ fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) 
             md.push_str("---:|");
         }
         md.push_str("---:|\n");
-        for name in COMPARED {
+        let measured = |name: &str| {
+            by_variant
+                .iter()
+                .any(|v| v.2.iter().any(|m| m.name == name))
+        };
+        for name in COMPARED.into_iter().filter(|n| measured(n)) {
             md.push_str(&format!("| {} |", name.trim()));
             let mut target = String::new();
             for (_, _, rows) in by_variant {
@@ -1177,7 +1406,10 @@ fn run(a: &RunArgs) -> Result<()> {
         bail!("--runs must be in 1..=20, got {}", a.runs);
     }
     if a.variants.is_empty() {
-        bail!("--variants must name at least one of default, pinned, pinned-apart");
+        bail!(
+            "--variants must name at least one of default, pinned, pinned-apart, shared, \
+             unlocked, router"
+        );
     }
     let mut seen = Vec::new();
     for v in &a.variants {
