@@ -365,6 +365,10 @@ fn writer(link: &Link, pipe: &Pipe) {
 /// (once a chunk sent after it and not lost is queued behind it, or once the tail-loss probe
 /// would have fired) or waits a little for what follows it; `true` when it did either.
 fn time_a_lost_head(link: &Link, pipe: &Pipe) -> bool {
+    // Most heads are not lost: nothing more to look up for them.
+    if !lock(&pipe.queue).items.front().is_some_and(|h| h.lost) {
+        return false;
+    }
     // One direction locked at a time: the other direction's writer locks them too.
     let (fwd_s, rto_s, mode) = {
         let f = link.dir(pipe.d);
