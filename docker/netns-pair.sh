@@ -215,18 +215,10 @@ if [[ -n "$relay" ]]; then
     echo "== relay.json digest"
     jq -c '.directions | {up, down} | map_values({chunks_in, chunks_out, lost_random,
             stalled_by_loss, delay_ms: (.delay_ms | {p50, p99, max})})' "$out/relay.json"
-    want_ms="$(jq -r '.in_force_at_end[0].delay_ms // 0' "$out/relay.json")"
-    for dir in up down; do
-        if ! jq -e --arg d "$dir" --argjson ms "$want_ms" \
-                '.directions[$d].chunks_out > 0 and .directions[$d].delay_ms.p50 >= $ms' \
-                "$out/relay.json" >/dev/null; then
-            echo "FAIL: the relay did not forward $dir with its $want_ms ms"; fail=1
-        fi
-    done
-    if ! jq -e --argjson ms "$want_ms" '.link.latency_us.p50 >= 2000 * $ms' \
-            "$out/master.json" >/dev/null; then
-        echo "FAIL: the master's round trip p50 is under twice the relay's $want_ms ms"; fail=1
-    fi
+    # shellcheck source=checks-lib.sh
+    source "$here/checks-lib.sh"
+    relay_checks "$out/relay.json" "$out/master.json" \
+        "$(jq -r '.in_force_at_end[0].delay_ms // 0' "$out/relay.json")"
 fi
 echo "== master.json digest"
 jq -c '{round_trip_us: .link.latency_us, seq_gaps: .link.seq_gaps, slave_liveliness_lost,

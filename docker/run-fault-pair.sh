@@ -32,7 +32,6 @@
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-root="$(cd "$here/.." && pwd)"
 KILL_AT="${KILL_AT:-14}" RESTART_AFTER="${RESTART_AFTER:-1}"
 CUT_AT="${CUT_AT:-34}" CUT_FOR="${CUT_FOR:-2}"
 PAUSE_AT="${PAUSE_AT:-44}" PAUSE_FOR="${PAUSE_FOR:-2}"
@@ -44,11 +43,9 @@ export RELAY_DURATION="${RELAY_DURATION:-60}"
 export RELAY_PRESET="${RELAY_PRESET:-campus}"
 export RELAY_CUT_AT_S="$CUT_AT" RELAY_CUT_FOR_S="$CUT_FOR" RELAY_CUT_KIND=partition
 project="${COMPOSE_PROJECT:-manip-teleop-fault-pair}"
-preset_file="$root/tools/teleop-relay/presets/$RELAY_PRESET.toml"
-[[ -f "$preset_file" ]] || { echo "run-fault-pair.sh: no preset $RELAY_PRESET" >&2; exit 2; }
-delay_ms="$(awk -F= '/^\[/{sec=$0} sec=="[link]" && $1 ~ /^delay_ms/ {gsub(/ /,"",$2); print $2}' \
-    "$preset_file")"
-delay_ms="${delay_ms:-0}"
+# shellcheck source=checks-lib.sh
+source "$here/checks-lib.sh"
+delay_ms="$(preset_delay_ms "$RELAY_PRESET")"
 
 # shellcheck source=compose-lib.sh
 source "$here/compose-lib.sh"
@@ -117,18 +114,7 @@ echo "== slave transitions, second life (cut $cut_s..$heal_s s, pause $pause_s..
 jq -r '.state_transitions[] | "  \(.t_s) s  \(.from) -> \(.to) (\(.reason))"' "$s"
 echo "== master round trip (us) $(jq -c .link.latency_us "$m")"
 
-check() { # check WHAT JQ-EXPR FILE [--argjson ...]: FAIL unless the expression is true.
-    local what="$1" expr="$2" file="$3"; shift 3
-    if jq -e "$@" "$expr" "$file" >/dev/null; then echo "ok: $what"; else echo "FAIL: $what"; fail=1; fi
-}
-for dir in up down; do
-    check "the relay forwarded $dir with the preset's $delay_ms ms" \
-        '.directions[$d].chunks_out > 0 and .directions[$d].delay_ms.p50 >= $ms' "$r" \
-        --arg d "$dir" --argjson ms "$delay_ms"
-done
-check "the master's round trip p50 is at least twice the relay's delay" \
-    '.link.latency_us.p50 >= 2000 * $ms' "$m" --argjson ms "$delay_ms"
-# entered NAME FILE FROM TO: a transition into HOLD or FAULT in [FROM, TO].
+relay_checks "$r" "$m" "$delay_ms"
 check "slave killed: the master entered HOLD or FAULT within ${MARGIN_S} s" \
     'any(.state_transitions[]; (.to == "hold" or .to == "fault") and .t_s >= $a - 0.2 and .t_s <= $a + $g)' \
     "$m" --argjson a "$kill_m" --argjson g "$MARGIN_S"

@@ -23,13 +23,9 @@ export RELAY_PRESET="${RELAY_PRESET:-wifi}"
 export RELAY_CUT_AT_S="${RELAY_CUT_AT_S:-3600}"
 export RELAY_CUT_FOR_S="${RELAY_CUT_FOR_S:-1}"
 project="${COMPOSE_PROJECT:-manip-teleop-relay-pair}"
-root="$(cd "$here/.." && pwd)"
-preset_file="$root/tools/teleop-relay/presets/$RELAY_PRESET.toml"
-[[ -f "$preset_file" ]] || { echo "run-relay-pair.sh: no preset $RELAY_PRESET" >&2; exit 2; }
-# The preset's fixed one-way delay, ms (its [link] delay_ms).
-delay_ms="$(awk -F= '/^\[/{sec=$0} sec=="[link]" && $1 ~ /^delay_ms/ {gsub(/ /,"",$2); print $2}' \
-    "$preset_file")"
-delay_ms="${delay_ms:-0}"
+# shellcheck source=checks-lib.sh
+source "$here/checks-lib.sh"
+delay_ms="$(preset_delay_ms "$RELAY_PRESET")"
 
 # shellcheck source=compose-lib.sh
 source "$here/compose-lib.sh"
@@ -75,16 +71,7 @@ echo "== master round trip (us) $(jq -c .link.latency_us "$m")"
 if ! jq -e 'any(.state_transitions[]; .to == "enabled")' "$s" >/dev/null; then
     echo "FAIL: the slave never reached ENABLED"; fail=1
 fi
-for dir in up down; do
-    if ! jq -e --arg d "$dir" --argjson ms "$delay_ms" \
-            '.directions[$d].chunks_out > 0 and .directions[$d].delay_ms.p50 >= $ms' \
-            "$r" >/dev/null; then
-        echo "FAIL: the relay did not forward $dir with the preset's $delay_ms ms"; fail=1
-    fi
-done
-if ! jq -e --argjson ms "$delay_ms" '.link.latency_us.p50 >= 2000 * $ms' "$m" >/dev/null; then
-    echo "FAIL: the master's round trip p50 is under twice the relay's $delay_ms ms"; fail=1
-fi
+relay_checks "$r" "$m" "$delay_ms"
 # Following, not flapping: HOLDs outside the cut (and its second after) at most
 # MAX_HOLDS_PER_MIN (default 2) per started minute of the master's run.
 max_holds_per_min="${MAX_HOLDS_PER_MIN:-2}"
