@@ -27,6 +27,8 @@
 # - no jump: the slave's largest step on leaving HOLD and its drift in HOLD at most 1 mm;
 # - following, not flapping: the slave HOLDs at most MAX_HOLDS_PER_MIN (2) times a started
 #   minute outside the faults' windows (their start - 1 s to their end + 2 s).
+# A fault's times are taken when its docker command has returned, so the stations may see it
+# end a little earlier: the checks after an end allow 0.2 s before it.
 # Times are put on one clock with each container's start (docker inspect .State.StartedAt):
 # the stations' and the relay's t = 0 is their process start.
 set -euo pipefail
@@ -133,7 +135,7 @@ for fault in "cut:$cut_s:$heal_s" "master paused:$pause_s:$unpause_s"; do
         'any(.state_transitions[]; .from == "hold" and .reason == "link_restored" and .t_s >= $e - 0.2 and .t_s <= $e + $g)' \
         "$s" --argjson e "$to" --argjson g "$MARGIN_S"
     check "$name: the slave was ENABLED again" \
-        'any(.state_transitions[]; .to == "enabled" and .t_s > $e)' "$s" --argjson e "$to"
+        'any(.state_transitions[]; .to == "enabled" and .t_s >= $e - 0.2)' "$s" --argjson e "$to"
 done
 check "no jump on leaving HOLD, no drift in HOLD (at most 1 mm)" \
     '.hold.resume_jump_m_max <= 0.001 and .hold.drift_m_max <= 0.001' "$s"
