@@ -459,9 +459,21 @@ impl LinkMonitor {
         }
     }
 
+    /// Rule 4's clamp; an adaptive budget also stays at least `playout + 4 periods` while a
+    /// playout buffer holds messages back: the playout delay falls slowly (its command never
+    /// jumps), the measured noise may fall at once, and a budget that fell below the delay
+    /// would leave less than two periods between the newest release and HOLD (a false HOLD on
+    /// the next late tick). So the budget comes down with the delay instead.
     fn clamp_budget_s(&self, needed_s: f64) -> f64 {
         if self.rule.adaptive {
-            needed_s.clamp(self.rule.budget_s, self.rule.budget_max_s)
+            let playout_floor_s = if self.playout_s > 0.0 {
+                (self.playout_s + 4.0 * self.rule.period_s).min(self.rule.budget_max_s)
+            } else {
+                0.0
+            };
+            needed_s
+                .clamp(self.rule.budget_s, self.rule.budget_max_s)
+                .max(playout_floor_s)
         } else {
             self.rule.budget_s
         }
@@ -1090,6 +1102,49 @@ mod tests {
             .unwrap();
         assert!(first.0 - (t - MS) <= 0.0201, "{}", first.0 - t);
         assert!(link.stats().peer_stall_ms_max > 55.0);
+    }
+
+    /// A budget that the measured noise no longer needs stays `playout + 4 periods` while the
+    /// playout delay (which falls slowly) is larger: the newest release is never closer than
+    /// two periods to HOLD. Seen in CI: the budget fell 0.5 ms under a 26.5 ms playout's
+    /// needs and a steady link went stale for one tick.
+    #[test]
+    fn the_budget_comes_down_with_the_playout_delay_not_before() {
+        let mut link = LinkMonitor::new(rule(true));
+        let (seq, t) = steady(&mut link, 1, 0.0, WARM + 10);
+        let t = t + 40.0 * MS;
+        link.check(t);
+        let (seq, t) = steady(&mut link, seq, t, 10);
+        let t = t + 40.0 * MS;
+        link.check(t);
+        let raised = link.budget_s();
+        assert!(raised > 0.05, "{raised}");
+        // The playout takes what the budget leaves.
+        let playout_s = raised - 4.0 * MS;
+        link.set_playout_s(playout_s);
+        // A quiet 70 s: the noise windows forget the stalls, the playout still holds its
+        // delay, and the steady link stays Ok every tick (`steady` asserts it).
+        let (seq, t) = steady(&mut link, seq, t, 70_000);
+        assert!(
+            (link.budget_s() - (playout_s + 4.0 * MS)).abs() < 1e-12,
+            "{}",
+            link.budget_s()
+        );
+        // As the delay falls, so does the budget, to the configured one at last.
+        link.set_playout_s(0.030);
+        let (seq, t) = steady(&mut link, seq, t, 10);
+        assert!(
+            (link.budget_s() - 0.034).abs() < 1e-12,
+            "{}",
+            link.budget_s()
+        );
+        link.set_playout_s(0.010);
+        steady(&mut link, seq, t, 10);
+        assert!(
+            (link.budget_s() - 0.020).abs() < 1e-12,
+            "{}",
+            link.budget_s()
+        );
     }
 
     /// Hysteresis: the budget falls back one minute (6 buckets of 10 s) after the last stall.

@@ -28,7 +28,9 @@
 //! `budget - 2 periods - P` old, which is `budget - 2 periods` after the newest *arrival* at
 //! most, as without a playout. The caller bounds `P` by `budget - 4 periods` (`cap`), so a
 //! budget of 20 ms at 1 kHz leaves at most 16 ms of playout and the budget a jittery link
-//! raises (the delivery excess feeds it, [`crate::link`] rule 4) leaves more. The trade-off,
+//! raises (the delivery excess feeds it, [`crate::link`] rule 4) leaves more. The other way
+//! round, the adaptive budget stays at least `P + 4 periods` while `P` is up, so that a budget
+//! the noise no longer needs comes down with the (slowly falling) delay, not under it. The trade-off,
 //! detection time against false HOLDs, is therefore still the budget's alone; the playout turns
 //! irregular arrivals into regular commands, at the latency `P`, which the summary reports.
 //!
