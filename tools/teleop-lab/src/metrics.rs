@@ -183,6 +183,18 @@ fn stall_ms(runs: &[(u64, f64)], from: u64, to: u64) -> f64 {
     late.max(gap)
 }
 
+/// The longest the master sent no setpoint from `from` to `to` (UNIX ns), beyond the 1 ms
+/// period, ms; `sent` in time order. The gaps reaching into the span from before and after
+/// it count (a silence still going on at `to` ends with the next send).
+fn sender_gap_ms(sent: &[recording::Sent], from: u64, to: u64) -> f64 {
+    let lo = sent.partition_point(|x| x.sent_ns < from).saturating_sub(1);
+    let hi = (sent.partition_point(|x| x.sent_ns <= to) + 1).min(sent.len());
+    sent[lo..hi.max(lo)]
+        .windows(2)
+        .map(|w| (w[1].sent_ns.saturating_sub(w[0].sent_ns)) as f64 * 1e-6 - 1.0)
+        .fold(0.0, f64::max)
+}
+
 /// Measures a run of `s`.
 pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measured> {
     let slaves: Vec<SlaveRecording> = files
@@ -346,10 +358,14 @@ pub fn measure(s: &Scenario, files: &RunFiles, margins: Margins) -> Result<Measu
                     - jitter_ms
             })
             .fold(0.0, f64::max);
+        // Or the master sent nothing for a while: its loop was descheduled (a loop that
+        // skips missed deadlines stamps no setpoint for the cycles it skipped), so what
+        // arrived was on time but there was nothing to arrive.
+        let silent_ms = sender_gap_ms(&sent, h.saturating_sub(((budget + 100.0) * 1e6) as u64), h);
         // The HOLD threshold is `budget - 2 periods - P`; P at that moment is not recorded,
         // so its largest value stands in, and at least 5 ms late is asked for.
         let threshold = (budget - 3.0 - playout_ms(files)).max(5.0);
-        if late_ms >= threshold {
+        if late_ms.max(silent_ms) >= threshold {
             m.host_holds += 1;
         } else {
             m.false_holds += 1;
@@ -836,5 +852,23 @@ mod tests {
         // beyond the period.
         assert!((stall_ms(&runs, 12 * MS, 35 * MS) - 13.05).abs() < 1e-6);
         assert_eq!(stall_ms(&[], 0, MS), 0.0);
+    }
+
+    #[test]
+    fn a_silent_master_is_the_longest_gap_between_its_sends() {
+        let send = |k: u64| recording::Sent {
+            sent_ns: k * MS,
+            seq: k,
+            position: [0.0; 2],
+        };
+        // Every ms to 100, nothing until 130, then every ms again.
+        let sent: Vec<_> = (0..=100).chain(130..200).map(send).collect();
+        assert_eq!(sender_gap_ms(&sent, 0, 90 * MS), 0.0);
+        assert!((sender_gap_ms(&sent, 50 * MS, 150 * MS) - 29.0).abs() < 1e-9);
+        // The silence still going on at the span's end counts, ended by the next send.
+        assert!((sender_gap_ms(&sent, 50 * MS, 110 * MS) - 29.0).abs() < 1e-9);
+        // So does one that began before the span.
+        assert!((sender_gap_ms(&sent, 120 * MS, 125 * MS) - 29.0).abs() < 1e-9);
+        assert_eq!(sender_gap_ms(&[], 0, MS), 0.0);
     }
 }

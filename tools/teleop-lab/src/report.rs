@@ -153,9 +153,10 @@ pub struct Metrics {
     /// that no late delivery explains: the stations held although the setpoints came in time.
     pub false_holds: u32,
     /// HOLD entries outside the faults' windows around which a setpoint arrived later than
-    /// the link's configured delay and jitter bound by about the HOLD budget: the host (the
-    /// relay's or the stations' threads descheduled) stalled the delivery, and the slave
-    /// rightly held. Counted apart from [`Self::false_holds`].
+    /// the link's configured delay and jitter bound by about the HOLD budget, or before
+    /// which the master sent nothing for that long: the host (the relay's or the stations'
+    /// threads descheduled) stalled the delivery or the sender, and the slave rightly held.
+    /// Counted apart from [`Self::false_holds`].
     pub host_holds: u32,
     /// How much later than the configured delay (and jitter bound) the relay itself
     /// forwarded a batch toward the slave at worst, ms (its summary).
