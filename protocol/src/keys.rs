@@ -556,6 +556,41 @@ pub fn link_traffic_any(rig: &Rig) -> String {
     format!("{ROOT}/{}/traffic/*", rig.as_str())
 }
 
+/// The key expression a station *subscribes* with to receive `key`: `key` with its first
+/// chunk ([`ROOT`]) replaced by `*`, e.g. `*/<rig>/master/setpoint`.
+///
+/// Why: zenoh sends a subscriber's declaration to a peer with its key's longest wildcard-free
+/// prefix replaced by a numeric id, declared to that peer once per session (a
+/// `DeclareKeyExpr`). Over a UDP link that declaration is sent once, without
+/// retransmission; when it is lost, the peer logs `Unknown wire expr` for this declaration
+/// and for every later one on the same prefix, and the subscriber gets nothing for the
+/// session's life, however often it is declared again (seen: the pair never engaged at 20 %
+/// loss). A key expression that starts with a wildcard has no such prefix and goes out as
+/// its full text every time, so declaring it again after a silence does recover. The
+/// subscriber must keep only samples on `key` itself (the expression also matches `key`
+/// under another root): [`is_subscribed_key`].
+///
+/// ```
+/// let rig = protocol::keys::Rig::default();
+/// let key = protocol::keys::setpoint(&rig);
+/// assert_eq!(protocol::keys::subscription(&key), "*/default/master/setpoint");
+/// assert!(protocol::keys::is_subscribed_key(&key, "teleop/default/master/setpoint"));
+/// assert!(!protocol::keys::is_subscribed_key(&key, "other/default/master/setpoint"));
+/// ```
+#[must_use]
+pub fn subscription(key: &str) -> String {
+    match key.split_once('/') {
+        Some((_, rest)) => format!("*/{rest}"),
+        None => "*".to_owned(),
+    }
+}
+
+/// Whether a sample on `sample_key`, received by a [`subscription`] to `key`, is on `key`.
+#[must_use]
+pub fn is_subscribed_key(key: &str, sample_key: &str) -> bool {
+    key == sample_key
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -387,9 +387,14 @@ async fn declare_input(
     on_sample: &Arc<dyn Fn(zenoh::sample::Sample) + Send + Sync>,
 ) -> zenoh::Result<zenoh::pubsub::Subscriber<()>> {
     let f = Arc::clone(on_sample);
+    let own = key.to_owned();
     session
-        .declare_subscriber(key)
-        .callback(move |sample| f(sample))
+        .declare_subscriber(keys::subscription(key))
+        .callback(move |sample| {
+            if keys::is_subscribed_key(&own, sample.key_expr().as_str()) {
+                f(sample);
+            }
+        })
         .await
 }
 
@@ -397,7 +402,9 @@ async fn declare_input(
 /// [`REDECLARE_AFTER`]. Over a UDP link zenoh sends its declarations once, without
 /// retransmission: a lost one leaves the peer's publisher without a route to this subscriber
 /// for the session's life (the pair never engages: seen at 20 % loss). A fresh declaration
-/// goes out again; when the silence has another cause (a cut, a stopped peer) it is a
+/// goes out again, in full text (the subscription's key starts with a wildcard, see
+/// [`keys::subscription`], so it does not lean on a key-expression id the peer may never
+/// have received); when the silence has another cause (a cut, a stopped peer) it is a
 /// harmless message. Logged once per silent stretch, counted in `redeclared`.
 async fn redeclare_while_silent(
     session: zenoh::Session,
@@ -680,10 +687,14 @@ impl Station {
             .map_err(StationError::with("allocating the operator-command ring"))?;
         let tx = Mutex::new(tx);
         let key = keys::operator_command(&self.rig);
+        let own = key.clone();
         let subscriber = self
             .session
-            .declare_subscriber(&key)
+            .declare_subscriber(keys::subscription(&key))
             .callback(move |sample| {
+                if !keys::is_subscribed_key(&own, sample.key_expr().as_str()) {
+                    return;
+                }
                 match decode_as::<OperatorCommand>(&sample.payload().to_bytes()) {
                     Ok(cmd) => {
                         if log {
@@ -720,11 +731,16 @@ impl Station {
         let watch = PeerWatch::default();
         let (gone, lost) = (Arc::clone(&watch.gone), Arc::clone(&watch.lost));
         let peer = peer_of(self.role);
+        let peer_key = keys::alive(&self.rig, peer);
+        let own = peer_key.clone();
         let subscriber = self
             .session
             .liveliness()
-            .declare_subscriber(keys::alive(&self.rig, peer))
+            .declare_subscriber(keys::subscription(&peer_key))
             .callback(move |sample| {
+                if !keys::is_subscribed_key(&own, sample.key_expr().as_str()) {
+                    return;
+                }
                 let is_lost = sample.kind() == SampleKind::Delete;
                 if is_lost {
                     lost.fetch_add(1, Ordering::Relaxed);

@@ -16,7 +16,7 @@
 //! | flow | message | key expressions |
 //! |---|---|---|
 //! | ingress | `put` | what `R` publishes |
-//! | ingress | `declare_subscriber` | what `R` subscribes to |
+//! | ingress | `declare_subscriber` | what `R` subscribes to (each key exactly, and as the stations subscribe: root chunk `*`) |
 //! | ingress | `liveliness_token` | `R`'s own token only |
 //! | ingress | `declare_liveliness_subscriber` / `liveliness_query` | what `R` watches / queries |
 //! | egress | `put` | what `R` subscribes to |
@@ -35,6 +35,15 @@ use protocol::keys::Rig;
 use serde_json::{Value, json};
 
 use crate::role::{Role, common_name, intersects};
+
+/// `keys` and, for each, the form the stations subscribe with
+/// ([`protocol::keys::subscription`]: the root chunk a wildcard, so that a declaration lost on
+/// a lossy link can be sent again). Only subscriptions are widened; puts stay on the exact keys.
+fn with_wild_root(keys: &[String]) -> Vec<String> {
+    keys.iter()
+        .flat_map(|k| [k.clone(), protocol::keys::subscription(k)])
+        .collect()
+}
 
 /// How the peer of a role is recognised in the ACL's `subjects`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -104,18 +113,26 @@ pub fn access_control_with(rig: &Rig, roles: &[Role], subject: impl Fn(Role) -> 
             .collect();
         let table: [(&str, &str, Vec<String>); 10] = [
             ("ingress", "put", p.puts.clone()),
-            ("ingress", "declare_subscriber", p.subscribes.clone()),
+            (
+                "ingress",
+                "declare_subscriber",
+                with_wild_root(&p.subscribes),
+            ),
             ("ingress", "liveliness_token", vec![p.token.clone()]),
             (
                 "ingress",
                 "declare_liveliness_subscriber",
-                p.liveliness_subscribes.clone(),
+                with_wild_root(&p.liveliness_subscribes),
             ),
             ("ingress", "liveliness_query", p.liveliness_queries.clone()),
             ("egress", "put", p.subscribes.clone()),
-            ("egress", "declare_subscriber", their_subs),
+            ("egress", "declare_subscriber", with_wild_root(&their_subs)),
             ("egress", "liveliness_token", watched),
-            ("egress", "declare_liveliness_subscriber", their_live_subs),
+            (
+                "egress",
+                "declare_liveliness_subscriber",
+                with_wild_root(&their_live_subs),
+            ),
             ("egress", "liveliness_query", their_live_queries),
         ];
         let mut ids = Vec::new();

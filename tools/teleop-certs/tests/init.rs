@@ -355,6 +355,15 @@ fn the_acl_names_the_right_common_names_for_the_right_keys() {
     let cn = |r: &str| format!("teleop-r-{r}");
     let puts = |r: &str| allowed(&acl, &cn(r), "ingress", "put");
     let k = |s: &str| format!("teleop/r/{s}");
+    // A subscription is allowed on the exact key and in the stations' form (root `*`).
+    let subs = |keys: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = keys
+            .iter()
+            .flat_map(|s| [format!("teleop/r/{s}"), format!("*/r/{s}")])
+            .collect();
+        v.sort();
+        v
+    };
     let owners = |key: &str| -> Vec<&str> {
         [
             "master",
@@ -402,19 +411,19 @@ fn the_acl_names_the_right_common_names_for_the_right_keys() {
     // The subscribers each needs, and no more.
     assert_eq!(
         allowed(&acl, &cn("slave"), "ingress", "declare_subscriber"),
-        [
-            k("master/setpoint"),
-            k("operator/command"),
-            k("slave/robot/joint_state")
-        ]
+        subs(&[
+            "master/setpoint",
+            "operator/command",
+            "slave/robot/joint_state"
+        ])
     );
     assert_eq!(
         allowed(&acl, &cn("master"), "ingress", "declare_subscriber"),
-        [
-            k("master/device/joint_state"),
-            k("operator/command"),
-            k("slave/state")
-        ]
+        subs(&[
+            "master/device/joint_state",
+            "operator/command",
+            "slave/state"
+        ])
     );
     assert!(
         !allowed(&acl, &cn("operator"), "ingress", "declare_subscriber")
@@ -427,7 +436,7 @@ fn the_acl_names_the_right_common_names_for_the_right_keys() {
             "ingress",
             "declare_liveliness_subscriber"
         ),
-        [k("alive/slave")]
+        subs(&["alive/slave"])
     );
     assert_eq!(
         allowed(
@@ -436,7 +445,7 @@ fn the_acl_names_the_right_common_names_for_the_right_keys() {
             "ingress",
             "declare_liveliness_subscriber"
         ),
-        [k("alive/master")]
+        subs(&["alive/master"])
     );
     assert_eq!(
         allowed(&acl, &cn("operator"), "ingress", "liveliness_query"),
