@@ -99,6 +99,10 @@ impl Default for OperatorConfig {
 pub struct MasterConfig {
     /// Rig name: the `<rig>` of every key expression.
     pub rig: String,
+    /// Refuse to start unless the zenoh session is the secure profile (TLS with mutual
+    /// authentication, access control denying by default, scouting and gossip off): the
+    /// same as `--require-secure`, which can only turn it on. See SECURITY.md.
+    pub require_secure: bool,
     /// Control-loop rate, Hz.
     pub rate_hz: u32,
     /// Heartbeat rate, Hz.
@@ -139,6 +143,7 @@ impl Default for MasterConfig {
     fn default() -> Self {
         Self {
             rig: protocol::keys::DEFAULT_RIG.to_owned(),
+            require_secure: false,
             rate_hz: 1000,
             heartbeat_hz: 10.0,
             watchdog_budget_ms: 20.0,

@@ -117,7 +117,13 @@ async fn run<const N: usize>(
     operator: Option<PacedOperator>,
 ) -> Result<()> {
     let record = cli.station.record.as_deref();
-    let mut st = Station::open(StationRole::Master, rig.clone(), &cli.net, record).await?;
+    let mut st = Station::open(
+        StationRole::Master,
+        rig.clone(),
+        &cli.net.secure_if(config.require_secure),
+        record,
+    )
+    .await?;
     let channels = st.channels(MasterChannels::add)?;
     let duration = cli.station.duration;
     let samples = sample_capacity(cli.latency_samples.is_some(), duration, config.rate_hz);

@@ -56,6 +56,14 @@ pub enum NetError {
     /// malformed).
     #[error("could not open the zenoh session: {0}")]
     Open(String),
+    /// `--require-secure` (or `require_secure` in the station config) and the zenoh
+    /// configuration is not the secure profile; each entry names what is missing.
+    #[error(
+        "refusing to start: the secure profile is required (--require-secure) but {}; \
+         `teleop-certs init` writes a configuration that has all of it (see SECURITY.md)",
+        .0.join("; ")
+    )]
+    Insecure(Vec<String>),
     /// A publisher, subscriber or token could not be declared.
     #[error("could not declare {what} on `{key}`: {reason}")]
     Declare {
@@ -150,6 +158,116 @@ pub struct NetArgs {
     /// `--cfg 'transport/unicast/open_timeout:5000'` (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
     pub cfg: Vec<String>,
+    /// Refuse to start unless the session is the secure profile: TLS only, with mutual
+    /// authentication, access control on with `deny` by default, scouting and gossip off
+    /// (see [`secure_profile_gaps`]; `teleop-certs init` writes such a configuration).
+    #[arg(long)]
+    pub require_secure: bool,
+}
+
+/// What the zenoh configuration `config` lacks to be the secure profile, one entry per gap
+/// (empty: it is). The profile: every endpoint (at least one) on `tls/`;
+/// `transport/link/protocols` exactly `["tls"]`; `transport/link/tls/enable_mtls` true with a
+/// root CA, the certificate and key for listening when listening and for connecting when
+/// connecting, and `verify_name_on_connect` true when connecting; `access_control` enabled
+/// with `default_permission: "deny"`; multicast scouting and gossip off.
+#[must_use]
+pub fn secure_profile_gaps(config: &Config) -> Vec<String> {
+    let get = |key: &str| -> serde_json::Value {
+        config
+            .get_json(key)
+            .ok()
+            .and_then(|s| serde_json::from_str(&s).ok())
+            .unwrap_or(serde_json::Value::Null)
+    };
+    let endpoints = |key: &str| -> Vec<String> {
+        match get(key) {
+            serde_json::Value::Array(v) => v
+                .iter()
+                .filter_map(|e| e.as_str().map(str::to_owned))
+                .collect(),
+            // A per-mode map (`{peer: [...], router: [...]}`): every mode's.
+            serde_json::Value::Object(m) => m
+                .values()
+                .filter_map(serde_json::Value::as_array)
+                .flatten()
+                .filter_map(|e| e.as_str().map(str::to_owned))
+                .collect(),
+            _ => Vec::new(),
+        }
+    };
+    let set = |key: &str| get(key).as_str().is_some_and(|s| !s.is_empty());
+    let listen = endpoints("listen/endpoints");
+    let connect = endpoints("connect/endpoints");
+    let mut gaps = Vec::new();
+    if listen.is_empty() && connect.is_empty() {
+        gaps.push("no endpoint to listen on or connect to".to_owned());
+    }
+    for e in listen.iter().chain(&connect) {
+        if !e.starts_with("tls/") {
+            gaps.push(format!("endpoint `{e}` is not `tls/`"));
+        }
+    }
+    if get("transport/link/protocols") != serde_json::json!(["tls"]) {
+        gaps.push(format!(
+            "`transport/link/protocols` is {} (want [\"tls\"])",
+            get("transport/link/protocols")
+        ));
+    }
+    if get("transport/link/tls/enable_mtls") != serde_json::Value::Bool(true) {
+        gaps.push("`transport/link/tls/enable_mtls` is not true".to_owned());
+    }
+    if !set("transport/link/tls/root_ca_certificate")
+        && !set("transport/link/tls/root_ca_certificate_base64")
+    {
+        gaps.push("no `transport/link/tls/root_ca_certificate`".to_owned());
+    }
+    for (role, endpoints, cert, key) in [
+        (
+            "listening",
+            &listen,
+            "listen_certificate",
+            "listen_private_key",
+        ),
+        (
+            "connecting",
+            &connect,
+            "connect_certificate",
+            "connect_private_key",
+        ),
+    ] {
+        if endpoints.is_empty() {
+            continue;
+        }
+        for k in [cert, key] {
+            if !set(&format!("transport/link/tls/{k}"))
+                && !set(&format!("transport/link/tls/{k}_base64"))
+            {
+                gaps.push(format!("{role} but no `transport/link/tls/{k}`"));
+            }
+        }
+    }
+    if !connect.is_empty()
+        && get("transport/link/tls/verify_name_on_connect") == serde_json::Value::Bool(false)
+    {
+        gaps.push("`transport/link/tls/verify_name_on_connect` is false".to_owned());
+    }
+    if get("access_control/enabled") != serde_json::Value::Bool(true) {
+        gaps.push("`access_control/enabled` is not true".to_owned());
+    }
+    if get("access_control/default_permission") != serde_json::json!("deny") {
+        gaps.push(format!(
+            "`access_control/default_permission` is {} (want \"deny\")",
+            get("access_control/default_permission")
+        ));
+    }
+    if get("scouting/multicast/enabled") != serde_json::Value::Bool(false) {
+        gaps.push("multicast scouting is on".to_owned());
+    }
+    if get("scouting/gossip/enabled") != serde_json::Value::Bool(false) {
+        gaps.push("gossip scouting is on (`scouting/gossip/enabled`)".to_owned());
+    }
+    gaps
 }
 
 /// The round trip assumed without `--link-rtt-ms`, ms.
@@ -266,6 +384,16 @@ impl NetArgs {
         Ok(config)
     }
 
+    /// These flags, requiring the secure profile also when `required` (a station
+    /// configuration's `require_secure`; it can only add the requirement).
+    #[must_use]
+    pub fn secure_if(&self, required: bool) -> Self {
+        Self {
+            require_secure: self.require_secure || required,
+            ..self.clone()
+        }
+    }
+
     /// These flags with `transport` as the transport when none was given.
     #[must_use]
     pub fn with_default_transport(&self, transport: Transport) -> Self {
@@ -275,9 +403,16 @@ impl NetArgs {
         }
     }
 
-    /// Opens a session with [`Self::zenoh_config`].
+    /// Opens a session with [`Self::zenoh_config`]; with [`Self::require_secure`], only if
+    /// it is the secure profile ([`secure_profile_gaps`]).
     pub async fn open(&self) -> Result<zenoh::Session, NetError> {
         let config = self.zenoh_config()?;
+        if self.require_secure {
+            let gaps = secure_profile_gaps(&config);
+            if !gaps.is_empty() {
+                return Err(NetError::Insecure(gaps));
+            }
+        }
         zenoh::open(config)
             .await
             .map_err(|e| NetError::Open(e.to_string()))
@@ -427,5 +562,117 @@ mod tests {
             bad.zenoh_config(),
             Err(NetError::ConfigValue { .. })
         ));
+    }
+
+    /// The secure profile as `teleop-certs init` writes it, for a listening peer.
+    const SECURE: &str = r#"{
+        mode: "peer",
+        listen: { endpoints: ["tls/127.0.0.1:7447"] },
+        scouting: { multicast: { enabled: false }, gossip: { enabled: false } },
+        transport: { link: {
+            protocols: ["tls"],
+            tls: {
+                root_ca_certificate: "/x/ca.pem",
+                listen_certificate: "/x/slave.pem",
+                listen_private_key: "/x/slave-key.pem",
+                connect_certificate: "/x/slave.pem",
+                connect_private_key: "/x/slave-key.pem",
+                enable_mtls: true,
+                verify_name_on_connect: true,
+            },
+        } },
+        access_control: { enabled: true, default_permission: "deny" },
+    }"#;
+
+    fn secure() -> Config {
+        Config::from_json5(SECURE).expect("the secure profile parses")
+    }
+
+    #[test]
+    fn the_secure_profile_has_no_gaps_and_each_missing_piece_is_named() {
+        assert_eq!(secure_profile_gaps(&secure()), Vec::<String>::new());
+        let gaps = |key: &str, value: &str| {
+            let mut c = secure();
+            c.insert_json5(key, value).expect("settable");
+            secure_profile_gaps(&c)
+        };
+        let one = |key: &str, value: &str, want: &str| {
+            let g = gaps(key, value);
+            assert!(
+                g.len() == 1 && g[0].contains(want),
+                "{key} = {value}: {g:?}"
+            );
+        };
+        one("transport/link/tls/enable_mtls", "false", "enable_mtls");
+        one("access_control/enabled", "false", "access_control/enabled");
+        one(
+            "access_control/default_permission",
+            r#""allow""#,
+            "default_permission",
+        );
+        one("scouting/multicast/enabled", "true", "multicast");
+        one("scouting/gossip/enabled", "true", "gossip");
+        one(
+            "transport/link/tls/listen_private_key",
+            "null",
+            "listen_private_key",
+        );
+        one(
+            "transport/link/tls/root_ca_certificate",
+            "null",
+            "root_ca_certificate",
+        );
+        // A plaintext endpoint: named, and the protocol list too when it allows tcp.
+        one(
+            "listen/endpoints",
+            r#"["tcp/127.0.0.1:7447"]"#,
+            "tcp/127.0.0.1:7447",
+        );
+        one("transport/link/protocols", r#"["tls", "tcp"]"#, "protocols");
+        // Connecting as well is fine, but only with the listener's name checked.
+        assert_eq!(
+            gaps("connect/endpoints", r#"["tls/127.0.0.1:7448"]"#),
+            Vec::<String>::new()
+        );
+        let mut c = secure();
+        c.insert_json5("connect/endpoints", r#"["tls/127.0.0.1:7448"]"#)
+            .expect("settable");
+        c.insert_json5("transport/link/tls/verify_name_on_connect", "false")
+            .expect("settable");
+        let g = secure_profile_gaps(&c);
+        assert!(
+            g.len() == 1 && g[0].contains("verify_name_on_connect"),
+            "{g:?}"
+        );
+    }
+
+    #[test]
+    fn require_secure_refuses_the_default_config_naming_every_gap() {
+        let gaps = secure_profile_gaps(&Config::default());
+        // zenoh's default listeners (`tcp/[::]:0` for a peer) are plaintext.
+        for want in [
+            "is not `tls/`",
+            "protocols",
+            "enable_mtls",
+            "access_control/enabled",
+        ] {
+            assert!(gaps.iter().any(|g| g.contains(want)), "{want}: {gaps:?}");
+        }
+        let args = NetArgs::default().secure_if(true);
+        assert!(args.require_secure);
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("runtime");
+        match rt.block_on(args.open()) {
+            Err(e @ NetError::Insecure(_)) => {
+                let text = e.to_string();
+                assert!(text.contains("refusing to start"), "{text}");
+                assert!(text.contains("enable_mtls"), "{text}");
+            }
+            Err(e) => panic!("wrong error: {e}"),
+            Ok(_) => panic!("an insecure session opened"),
+        }
+        assert!(!NetArgs::default().secure_if(false).require_secure);
     }
 }

@@ -38,6 +38,10 @@ impl Robot {
 pub struct SlaveConfig {
     /// Rig name: the `<rig>` of every key expression.
     pub rig: String,
+    /// Refuse to start unless the zenoh session is the secure profile (TLS with mutual
+    /// authentication, access control denying by default, scouting and gossip off): the
+    /// same as `--require-secure`, which can only turn it on. See SECURITY.md.
+    pub require_secure: bool,
     /// Control-loop rate, Hz (1..=20000; tested up to 4000).
     pub rate_hz: u32,
     /// Publish the slave state every this many control cycles (>= 1).
@@ -92,6 +96,7 @@ impl Default for SlaveConfig {
         let pd = control::JointPd::<2>::slave_default();
         Self {
             rig: protocol::keys::DEFAULT_RIG.to_owned(),
+            require_secure: false,
             rate_hz: 1000,
             state_decimation: 1,
             phase_lock_wait_us: 150.0,

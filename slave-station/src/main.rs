@@ -78,7 +78,13 @@ fn main() -> Result<()> {
 
 async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let record = cli.station.record.as_deref();
-    let mut st = Station::open(StationRole::Slave, rig.clone(), &cli.net, record).await?;
+    let mut st = Station::open(
+        StationRole::Slave,
+        rig.clone(),
+        &cli.net.secure_if(config.require_secure),
+        record,
+    )
+    .await?;
     let channels = st.channels(SlaveChannels::add)?;
 
     // Setpoints: out of the workspace or queued behind an outage (e.g. a TCP backlog after a
