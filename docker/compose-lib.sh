@@ -17,5 +17,9 @@ compose_setup() {
         "$(dirname "${BASH_SOURCE[0]}")/build.sh"
     fi
 }
-dc() { "${compose[@]}" -p "$compose_project" -f "$compose_file" "$@"; }
+# COMPOSE_OVERRIDE (optional): a second compose file laid over FILE (e.g. compose.secure.yml).
+dc() {
+    "${compose[@]}" -p "$compose_project" -f "$compose_file" \
+        ${COMPOSE_OVERRIDE:+-f "$COMPOSE_OVERRIDE"} "$@"
+}
 cleanup() { dc down --volumes --remove-orphans >/dev/null 2>&1 || true; }
