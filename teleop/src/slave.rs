@@ -144,6 +144,9 @@ pub struct SlaveCore {
     pub hold: HoldStats,
     /// IK failures (target beyond the joint limits).
     pub ik_failures: u64,
+    /// Ticks whose joint-rate feed-forward was scaled down to the rate limits, or zeroed
+    /// when not finite (a setpoint velocity the robot cannot follow).
+    pub rate_limited: u64,
     /// Last setpoint sequence applied.
     pub last_applied_seq: u64,
     state_seq: u64,
@@ -200,6 +203,7 @@ impl SlaveCore {
             tracking: RunningMeanMax::new(),
             hold: HoldStats::default(),
             ik_failures: 0,
+            rate_limited: 0,
             last_applied_seq: 0,
             state_seq: 0,
             age: LatencyHistogram::new(),
@@ -402,7 +406,7 @@ impl SlaveCore {
             match self.robot.inverse_kinematics(&self.x_cmd, &self.q_des) {
                 Ok(qd) => {
                     let rates = control::slave::joint_velocity_for(&self.robot, &qd, &v_ff);
-                    (qd, rates)
+                    (qd, self.within_rate_limits(rates))
                 }
                 Err(_) => {
                     self.ik_failures += 1;
@@ -474,6 +478,28 @@ impl SlaveCore {
             fresh: check.fresh,
             budget_s: check.budget_s,
         }
+    }
+
+    /// `rates` within the robot's joint-rate limits: scaled down together (the direction
+    /// kept) when one is over its limit, zero when one is not finite. The feed-forward comes
+    /// from the setpoint's velocity, which is only the master's word: a finite but absurd
+    /// velocity (a buggy or hostile peer) must not become a joint-rate target.
+    fn within_rate_limits(&mut self, rates: SVector<f64, 2>) -> SVector<f64, 2> {
+        if !rates.iter().all(|v| v.is_finite()) {
+            self.rate_limited += 1;
+            return SVector::zeros();
+        }
+        let mut scale = 1.0_f64;
+        for i in 0..2 {
+            let (r, limit) = (rates[i].abs(), self.robot.qd_max[i]);
+            if r > limit {
+                scale = scale.min(limit / r);
+            }
+        }
+        if scale < 1.0 {
+            self.rate_limited += 1;
+        }
+        rates * scale
     }
 
     fn on_transition(&mut self, tr: &Transition, q: SVector<f64, 2>, ee: Vector2<f64>) {
