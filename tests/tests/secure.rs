@@ -181,12 +181,29 @@ fn pose_as_master(
     })
 }
 
+/// Whether to skip: CI's run under the noisy-host load sets `TELEOP_UNDER_LOAD`. There a
+/// test process with TLS sessions aborted inside rustls (`Error::clone` of a corrupted value,
+/// "memory allocation of 140377986263720 bytes failed", from zenoh's TLS write loop):
+/// zenoh-link-tls 1.10.2 reads and writes one rustls stream from two tasks at once through
+/// an `UnsafeCell` (`LinkUnicastTls::inner`), a data race that the load makes likely. Said in
+/// SECURITY.md; these tests run in the unloaded pass.
+fn under_load() -> bool {
+    let skip = std::env::var_os("TELEOP_UNDER_LOAD").is_some();
+    if skip {
+        println!("skipped under load: zenoh-link-tls 1.10.2 data race (SECURITY.md)");
+    }
+    skip
+}
+
 fn cn_of(rig: &Rig, role: Role) -> String {
     common_name(rig, role)
 }
 
 #[test]
 fn the_secure_pair_engages_over_mutual_tls() -> Result<()> {
+    if under_load() {
+        return Ok(());
+    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(8.0)?;
@@ -265,6 +282,9 @@ fn require_secure_refuses_a_plain_session_naming_what_is_missing() -> Result<()>
 
 #[test]
 fn no_session_without_a_certificate_of_the_rig() -> Result<()> {
+    if under_load() {
+        return Ok(());
+    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(40.0)?;
@@ -337,6 +357,9 @@ fn no_session_without_a_certificate_of_the_rig() -> Result<()> {
 /// setpoint input and the slave never leaves DISABLED.
 #[test]
 fn an_authenticated_peer_of_the_wrong_role_moves_nothing() -> Result<()> {
+    if under_load() {
+        return Ok(());
+    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(40.0)?;
@@ -379,6 +402,9 @@ fn an_authenticated_peer_of_the_wrong_role_moves_nothing() -> Result<()> {
 /// reach the slave (so the zeros above are the access control's, not a broken injection).
 #[test]
 fn the_same_setpoints_with_the_masters_certificate_arrive() -> Result<()> {
+    if under_load() {
+        return Ok(());
+    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(40.0)?;
