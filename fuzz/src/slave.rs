@@ -1,42 +1,34 @@
 //! The slave's receive path without a network: the setpoint gate of `slave-station`
-//! (`decode_as::<Setpoint>`, then the workspace check and the staleness filter), the playout
-//! buffer and [`SlaveCore`] on the simulated slave, wired as `slave-station/src/step.rs`
-//! wires them, with a device that checks every joint target the core commands.
-//!
-//! The gate itself is a closure in `slave-station/src/main.rs` (a binary crate), so it is
-//! rebuilt here from the same public pieces and the same constants; keep the two in step.
+//! (`decode_as::<Setpoint>`, then [`teleop::gate::SetpointGate`], the one the station uses),
+//! the playout buffer and [`SlaveCore`] on the simulated slave, wired as
+//! `slave-station/src/step.rs` wires them, with a device that checks every joint target the
+//! core commands.
 
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use control::PlanarRobot;
 use control::nalgebra::{SVector, Vector2};
 use protocol::{Setpoint, decode_as};
 use teleop::device::{JointTarget, Joints, RobotEvents, SimSlaveRobot, SlaveRobot};
-use teleop::gate::{RejectReason, StalenessFilter};
+use teleop::gate::{self, RejectReason};
 use teleop::playout::{Playout, PlayoutSettings, Stamp};
 use teleop::slave::{SlaveCore, SlaveInput, SlaveOutput};
 
-/// `slave-station`'s `SETPOINT_MAX_EXTRA_DELAY`.
-pub const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
-/// `slave-station`'s `DELAY_STEP_SETTLE`.
-pub const DELAY_STEP_SETTLE: Duration = Duration::from_millis(150);
-
-/// The slave station's setpoint gate.
+/// The slave station's setpoint gate: decoding, then [`gate::SetpointGate`].
 pub struct SetpointGate {
     robot: PlanarRobot<2>,
-    staleness: StalenessFilter,
+    inner: gate::SetpointGate,
     max_extra_ns: i128,
 }
 
 impl Default for SetpointGate {
     fn default() -> Self {
+        let robot = control::paper::slave();
         Self {
-            robot: control::paper::slave(),
-            staleness: StalenessFilter::new(SETPOINT_MAX_EXTRA_DELAY, Duration::from_secs(1))
-                .rebaselining_after(DELAY_STEP_SETTLE),
-            max_extra_ns: SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128,
+            robot,
+            inner: gate::SetpointGate::new(robot),
+            max_extra_ns: gate::SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128,
         }
     }
 }
@@ -45,13 +37,7 @@ impl SetpointGate {
     /// A payload received at `unix_ns`: the setpoint and its delivery excess, or why not.
     pub fn admit(&mut self, bytes: &[u8], unix_ns: u64) -> Result<(Setpoint, i128), RejectReason> {
         let sp = decode_as::<Setpoint>(bytes).map_err(|e| RejectReason::of(&e))?;
-        if !SlaveCore::reachable(&self.robot, sp.position_m) {
-            return Err(RejectReason::OutOfWorkspace);
-        }
-        let excess = self.staleness.excess_ns(unix_ns, sp.sent_ns);
-        if excess > self.max_extra_ns {
-            return Err(RejectReason::Stale);
-        }
+        let excess = self.inner.admit(&sp, unix_ns)?;
         Ok((sp, excess))
     }
 

@@ -20,7 +20,6 @@ mod step;
 mod summary;
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -31,9 +30,8 @@ use station_runtime::probe::{sample_capacity, write_slave_samples};
 use station_runtime::records::ArrivedSetpoint;
 use station_runtime::skeleton::{Accepted, ControlSpec, InputSpec, OutputSpec, Station, StepIo};
 use station_runtime::station::{StationArgs, configure, init_tracing, station_tokio_runtime};
-use teleop::gate::{RejectReason, StalenessFilter};
+use teleop::gate::SetpointGate;
 use teleop::playout::Playout;
-use teleop::slave::SlaveCore;
 use teleop::stats::LatencyHistogram;
 
 use crate::config::{Robot, SlaveConfig};
@@ -55,14 +53,6 @@ struct Cli {
     #[command(flatten)]
     net: NetArgs,
 }
-
-/// A setpoint that took this much longer on the way than the fastest recent ones is stale
-/// (rejected as `stale`, never applied): it was queued behind an outage.
-const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
-
-/// A setpoint stream steadily that much later than before for this long is a longer delay,
-/// not a backlog: the staleness filter takes it as the new normal (`teleop::gate`).
-const DELAY_STEP_SETTLE: Duration = Duration::from_millis(150);
 
 fn main() -> Result<()> {
     init_tracing();
@@ -89,10 +79,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
 
     // Setpoints: out of the workspace or queued behind an outage (e.g. a TCP backlog after a
     // cut), never applied; a fresh one's delivery excess feeds the link rule's noise estimate.
-    let robot = control::paper::slave();
-    let max_extra_ns = SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128;
-    let mut staleness = StalenessFilter::new(SETPOINT_MAX_EXTRA_DELAY, Duration::from_secs(1))
-        .rebaselining_after(DELAY_STEP_SETTLE);
+    let mut gate = SetpointGate::new(control::paper::slave());
     let spec = InputSpec {
         key: keys::setpoint(&rig),
         what: "setpoint",
@@ -106,18 +93,12 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     };
     let setpoints = st
         .input(spec, move |sp, at, counters| {
-            if !SlaveCore::reachable(&robot, sp.position_m) {
-                return Err(RejectReason::OutOfWorkspace);
-            }
-            let before = staleness.rebaselines();
-            let excess = staleness.excess_ns(at.unix_ns, sp.sent_ns);
-            if staleness.rebaselines() > before {
+            let before = gate.rebaselines();
+            let admitted = gate.admit(sp, at.unix_ns);
+            if gate.rebaselines() > before {
                 counters.note_delay_rebaseline();
             }
-            if excess > max_extra_ns {
-                return Err(RejectReason::Stale);
-            }
-            Ok(Accepted::with_excess(excess))
+            admitted.map(Accepted::with_excess)
         })
         .await?;
     let commands = st.operator_commands(false).await?;

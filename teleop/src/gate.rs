@@ -225,6 +225,59 @@ impl StalenessFilter {
     }
 }
 
+/// A setpoint that took this much longer on the way than the fastest recent ones is stale
+/// (rejected as `stale`, never applied): it was queued behind an outage.
+pub const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
+
+/// A setpoint stream steadily that much later than before for this long is a longer delay,
+/// not a backlog: the staleness filter takes it as the new normal.
+pub const DELAY_STEP_SETTLE: Duration = Duration::from_millis(150);
+
+/// The slave station's gate for decoded setpoints: one outside the slave's reachable workspace
+/// is `OutOfWorkspace`, one queued behind an outage (more than
+/// [`SETPOINT_MAX_EXTRA_DELAY`] beyond the fastest recent delivery) is `Stale`. Used by the
+/// station's input, and by the property test and the fuzz target of its receive path.
+#[derive(Debug, Clone)]
+pub struct SetpointGate {
+    robot: control::PlanarRobot<2>,
+    staleness: StalenessFilter,
+}
+
+impl SetpointGate {
+    /// The gate of a slave `robot`.
+    #[must_use]
+    pub fn new(robot: control::PlanarRobot<2>) -> Self {
+        Self {
+            robot,
+            staleness: StalenessFilter::new(SETPOINT_MAX_EXTRA_DELAY, Duration::from_secs(1))
+                .rebaselining_after(DELAY_STEP_SETTLE),
+        }
+    }
+
+    /// `sp`, received at `received_unix_ns`: admitted with its delivery excess
+    /// ([`StalenessFilter::excess_ns`]), or why not.
+    pub fn admit(
+        &mut self,
+        sp: &protocol::Setpoint,
+        received_unix_ns: u64,
+    ) -> Result<i128, RejectReason> {
+        if !crate::slave::SlaveCore::reachable(&self.robot, sp.position_m) {
+            return Err(RejectReason::OutOfWorkspace);
+        }
+        let excess_ns = self.staleness.excess_ns(received_unix_ns, sp.sent_ns);
+        if excess_ns > SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128 {
+            return Err(RejectReason::Stale);
+        }
+        Ok(excess_ns)
+    }
+
+    /// Times the staleness filter took a new floor (a step of the delay) so far.
+    #[must_use]
+    pub fn rebaselines(&self) -> u64 {
+        self.staleness.rebaselines()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,9 +4,8 @@
 //! setpoint twice, and never panic.
 //!
 //! The path is wired as `slave-station/src/step.rs` wires it, without a network: payloads
-//! go through the station's setpoint gate (`decode_as::<Setpoint>`, the workspace check,
-//! the staleness filter with the station's constants; the gate is a closure in
-//! `slave-station/src/main.rs`, rebuilt here from the same public pieces), the accepted
+//! go through the station's setpoint gate (`decode_as::<Setpoint>`, then
+//! [`teleop::gate::SetpointGate`], the one `slave-station/src/main.rs` uses), the accepted
 //! ones through the playout buffer, one [`SlaveCore::step`] per 1 kHz tick on the simulated
 //! slave. The robot is wrapped in a device that checks every joint target it is given.
 //!
@@ -25,7 +24,6 @@
 
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use control::PlanarRobot;
 use control::nalgebra::{SVector, Vector2};
@@ -33,7 +31,7 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use protocol::{Message, MessageKind, PROTOCOL_VERSION, Setpoint, TeleopState, decode_as};
 use teleop::device::{JointTarget, Joints, RobotEvents, SimSlaveRobot, SlaveRobot};
-use teleop::gate::{RejectReason, StalenessFilter};
+use teleop::gate::{RejectReason, SetpointGate};
 use teleop::playout::{Playout, PlayoutSettings, Stamp};
 use teleop::slave::{SlaveCore, SlaveInput};
 
@@ -41,9 +39,6 @@ use teleop::slave::{SlaveCore, SlaveInput};
 const CASES: u32 = 256;
 /// Random or mutated messages offered per case, at least.
 const MESSAGES_PER_CASE: u64 = 400;
-/// `slave-station`'s `SETPOINT_MAX_EXTRA_DELAY` and `DELAY_STEP_SETTLE`.
-const MAX_EXTRA: Duration = Duration::from_millis(50);
-const SETTLE: Duration = Duration::from_millis(150);
 /// Tolerance of the joint-limit checks, rad (the plant's stops project iteratively).
 const LIMIT_TOL_RAD: f64 = 1e-6;
 const RATE_HZ: u32 = 1000;
@@ -110,7 +105,7 @@ impl SlaveRobot<2> for Watched {
 /// The slave station's receive path and core, driven tick by tick.
 struct Rig {
     robot: PlanarRobot<2>,
-    staleness: StalenessFilter,
+    gate: SetpointGate,
     playout: Playout<Setpoint>,
     core: SlaveCore,
     violation: Arc<Mutex<Option<String>>>,
@@ -143,8 +138,7 @@ impl Rig {
         let params = teleop::pair::slave_params(RATE_HZ);
         Self {
             robot,
-            staleness: StalenessFilter::new(MAX_EXTRA, Duration::from_secs(1))
-                .rebaselining_after(SETTLE),
+            gate: SetpointGate::new(robot),
             playout: Playout::new(PlayoutSettings::default(), PERIOD_NS),
             core: SlaveCore::new(&params, robot, Box::new(device)).unwrap(),
             violation,
@@ -174,13 +168,7 @@ impl Rig {
     /// The station's gate (`slave-station/src/main.rs`).
     fn gate(&mut self, bytes: &[u8]) -> Result<(Setpoint, i128), RejectReason> {
         let sp = decode_as::<Setpoint>(bytes).map_err(|e| RejectReason::of(&e))?;
-        if !SlaveCore::reachable(&self.robot, sp.position_m) {
-            return Err(RejectReason::OutOfWorkspace);
-        }
-        let excess = self.staleness.excess_ns(self.now_unix_ns(), sp.sent_ns);
-        if excess > MAX_EXTRA.as_nanos() as i128 {
-            return Err(RejectReason::Stale);
-        }
+        let excess = self.gate.admit(&sp, self.now_unix_ns())?;
         Ok((sp, excess))
     }
 
