@@ -1,7 +1,7 @@
 # The secure variant of compose.yml (an override: `-f compose.yml -f compose.secure.yml`):
-# both stations on mutual TLS with access control, from the certificates and Zenoh
+# both stations on QUIC with mutual TLS 1.3 and access control, from the certificates and Zenoh
 # configurations `teleop-certs` wrote to docker/out/certs (docker/run-pair.sh with SECURE=1
-# makes them: rig `docker`, the slave dialled as tls/slave:7447). The files name each other
+# makes them: rig `docker`, the slave dialled as quic/slave:7447). The files name each other
 # relative to the container's working directory `/`, where ./out/certs is mounted as /certs.
 # Each station refuses to start unless its session is the secure profile (--require-secure).
 version: "3.8"

@@ -6,7 +6,7 @@
 #   SKIP_BUILD=1 docker/run-pair.sh          # reuse manip-teleop/station:latest
 #   SLAVE_DURATION=40 MASTER_DURATION=38 docker/run-pair.sh
 #   SECURE=1 docker/run-pair.sh              # the secure variant (compose.secure.yml): mutual
-#                                            # TLS and access control from teleop-certs
+#                                            # TLS over QUIC, access control (teleop-certs)
 #   MAX_TRACKING_M=0.005                     # threshold on the slave's tracking_error_m.max
 #   MAX_HOLDS_PER_MIN=1                      # HOLDs (no link fault injected) per started minute
 #   target/release/noisy-host run --profile noisy -- docker/run-pair.sh   # on a noisy host
@@ -33,15 +33,15 @@ cleanup
 
 if [[ -n "${SECURE:-}" ]]; then
     # The secure variant: certificates and Zenoh configurations for rig `docker`, the slave
-    # dialled as tls/slave:7447, named relative to the containers' `/` (mounted at /certs).
+    # dialled as quic/slave:7447, named relative to the containers' `/` (mounted at /certs).
     certs="${CARGO_TARGET_DIR:-$here/../target}/release/teleop-certs"
     [[ -x "$certs" ]] || { echo "run-pair.sh: $certs missing (cargo build --release -p teleop-certs)" >&2; exit 2; }
     rm -rf "$here/out/certs"
     (cd "$here/out" && "$certs" init --rig docker --out certs --roles master,slave \
-        --slave-endpoint tls/slave:7447 --slave-listen tls/0.0.0.0:7447 --paths relative) >/dev/null
+        --slave-endpoint quic/slave:7447 --slave-listen quic/0.0.0.0:7447 --paths relative) >/dev/null
     sed -i 's#"certs/#"/certs/#g' "$here"/out/certs/*.json5
     export COMPOSE_OVERRIDE="$here/compose.secure.yml"
-    echo "== run-pair: secure variant (mutual TLS, access control; docker/out/certs)"
+    echo "== run-pair: secure variant (QUIC, mutual TLS 1.3, access control; docker/out/certs)"
 fi
 
 echo "== run-pair: slave ${SLAVE_DURATION} s, master ${MASTER_DURATION} s (${compose[*]})"

@@ -158,7 +158,7 @@ pub struct NetArgs {
     /// `--cfg 'transport/unicast/open_timeout:5000'` (repeatable).
     #[arg(long, value_name = "KEY:VALUE")]
     pub cfg: Vec<String>,
-    /// Refuse to start unless the session is the secure profile: TLS only, with mutual
+    /// Refuse to start unless the session is the secure profile: QUIC only, with mutual
     /// authentication, access control on with `deny` by default, scouting and gossip off
     /// (see [`secure_profile_gaps`]; `teleop-certs init` writes such a configuration).
     #[arg(long)]
@@ -166,8 +166,9 @@ pub struct NetArgs {
 }
 
 /// What the zenoh configuration `config` lacks to be the secure profile, one entry per gap
-/// (empty: it is). The profile: every endpoint (at least one) on `tls/`;
-/// `transport/link/protocols` exactly `["tls"]`; `transport/link/tls/enable_mtls` true with a
+/// (empty: it is). The profile: every endpoint (at least one) on `quic/` (QUIC, whose TLS 1.3
+/// zenoh configures under `transport/link/tls`; not `tls/`, see the gap it names);
+/// `transport/link/protocols` exactly `["quic"]`; `transport/link/tls/enable_mtls` true with a
 /// root CA, the certificate and key for listening when listening and for connecting when
 /// connecting, and `verify_name_on_connect` true when connecting; `access_control` enabled
 /// with `default_permission: "deny"`; multicast scouting and gossip off.
@@ -204,13 +205,19 @@ pub fn secure_profile_gaps(config: &Config) -> Vec<String> {
         gaps.push("no endpoint to listen on or connect to".to_owned());
     }
     for e in listen.iter().chain(&connect) {
-        if !e.starts_with("tls/") {
-            gaps.push(format!("endpoint `{e}` is not `tls/`"));
+        if e.starts_with("tls/") {
+            gaps.push(format!(
+                "endpoint `{e}` is TLS over TCP, which zenoh 1.10.2 cannot run safely (its link reads \
+                 and writes one rustls stream at once, eclipse-zenoh/zenoh#2557): use `quic/` with the \
+                 same certificates"
+            ));
+        } else if !e.starts_with("quic/") {
+            gaps.push(format!("endpoint `{e}` is not `quic/`"));
         }
     }
-    if get("transport/link/protocols") != serde_json::json!(["tls"]) {
+    if get("transport/link/protocols") != serde_json::json!(["quic"]) {
         gaps.push(format!(
-            "`transport/link/protocols` is {} (want [\"tls\"])",
+            "`transport/link/protocols` is {} (want [\"quic\"])",
             get("transport/link/protocols")
         ));
     }
@@ -567,10 +574,10 @@ mod tests {
     /// The secure profile as `teleop-certs init` writes it, for a listening peer.
     const SECURE: &str = r#"{
         mode: "peer",
-        listen: { endpoints: ["tls/127.0.0.1:7447"] },
+        listen: { endpoints: ["quic/127.0.0.1:7447"] },
         scouting: { multicast: { enabled: false }, gossip: { enabled: false } },
         transport: { link: {
-            protocols: ["tls"],
+            protocols: ["quic"],
             tls: {
                 root_ca_certificate: "/x/ca.pem",
                 listen_certificate: "/x/slave.pem",
@@ -628,14 +635,24 @@ mod tests {
             r#"["tcp/127.0.0.1:7447"]"#,
             "tcp/127.0.0.1:7447",
         );
-        one("transport/link/protocols", r#"["tls", "tcp"]"#, "protocols");
+        one(
+            "transport/link/protocols",
+            r#"["quic", "tcp"]"#,
+            "protocols",
+        );
+        // TLS over TCP: named, with the reason (eclipse-zenoh/zenoh#2557).
+        let tls = gaps("listen/endpoints", r#"["tls/127.0.0.1:7447"]"#);
+        assert!(
+            tls.len() == 1 && tls[0].contains("2557") && tls[0].contains("quic/"),
+            "{tls:?}"
+        );
         // Connecting as well is fine, but only with the listener's name checked.
         assert_eq!(
-            gaps("connect/endpoints", r#"["tls/127.0.0.1:7448"]"#),
+            gaps("connect/endpoints", r#"["quic/127.0.0.1:7448"]"#),
             Vec::<String>::new()
         );
         let mut c = secure();
-        c.insert_json5("connect/endpoints", r#"["tls/127.0.0.1:7448"]"#)
+        c.insert_json5("connect/endpoints", r#"["quic/127.0.0.1:7448"]"#)
             .expect("settable");
         c.insert_json5("transport/link/tls/verify_name_on_connect", "false")
             .expect("settable");
@@ -651,7 +668,7 @@ mod tests {
         let gaps = secure_profile_gaps(&Config::default());
         // zenoh's default listeners (`tcp/[::]:0` for a peer) are plaintext.
         for want in [
-            "is not `tls/`",
+            "is not `quic/`",
             "protocols",
             "enable_mtls",
             "access_control/enabled",

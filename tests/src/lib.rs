@@ -135,6 +135,17 @@ pub fn free_port() -> Result<u16> {
     Ok(l.local_addr()?.port())
 }
 
+/// A port of 127.0.0.1 free for both TCP and UDP just now (a QUIC listener's).
+pub fn free_udp_port() -> Result<u16> {
+    for _ in 0..64 {
+        let port = free_port()?;
+        if std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok() {
+            return Ok(port);
+        }
+    }
+    bail!("no port of 127.0.0.1 free for both TCP and UDP in 64 tries")
+}
+
 /// A station process. Dropped while still running it is stopped the way its operator would
 /// stop it (SIGCONT, then SIGTERM, so it writes its summary and recording), and killed only if
 /// it has not exited within [`Station::GRACE`]; so a test that fails half-way still leaves the
@@ -224,21 +235,42 @@ impl Station {
     /// station exits first.
     pub fn wait_listening(&mut self, port: u16, timeout: Duration) -> Result<()> {
         let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+        self.wait_until("listening on TCP", port, timeout, || {
+            TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok()
+        })
+    }
+
+    /// Waits until something has UDP port `port` of 127.0.0.1 bound (a QUIC listener: the
+    /// port can no longer be bound here), failing if the process exits or `timeout` passes.
+    pub fn wait_udp_bound(&mut self, port: u16, timeout: Duration) -> Result<()> {
+        self.wait_until("bound to UDP", port, timeout, || {
+            std::net::UdpSocket::bind(("127.0.0.1", port))
+                .is_err_and(|e| e.kind() == std::io::ErrorKind::AddrInUse)
+        })
+    }
+
+    fn wait_until(
+        &mut self,
+        what: &str,
+        port: u16,
+        timeout: Duration,
+        ready: impl Fn() -> bool,
+    ) -> Result<()> {
         let start = Instant::now();
         loop {
-            if TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_ok() {
+            if ready() {
                 return Ok(());
             }
             if !self.running() {
                 bail!(
-                    "{} exited before listening on port {port}\n{}",
+                    "{} exited before {what} port {port}\n{}",
                     self.name,
                     self.logs()
                 );
             }
             if start.elapsed() > timeout {
                 bail!(
-                    "{} was not listening on port {port} after {timeout:?}\n{}",
+                    "{} was not {what} port {port} after {timeout:?}\n{}",
                     self.name,
                     self.logs()
                 );

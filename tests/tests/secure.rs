@@ -1,4 +1,4 @@
-//! The secure profile with the real stations over TLS on loopback: `teleop-certs` makes a rig's
+//! The secure profile with the real stations over QUIC (mutual TLS 1.3) on loopback: `teleop-certs` makes a rig's
 //! CA, certificates and Zenoh configurations; the stations run on them with
 //! `--require-secure`; peers without the right certificate get no session, and an
 //! authenticated peer with the wrong role moves nothing.
@@ -8,7 +8,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use integration_tests::{
-    SLAVE_NEAR_START_TOML, Station, args, free_port, read_json, serial, transitions, write_file,
+    SLAVE_NEAR_START_TOML, Station, args, free_port, free_udp_port, read_json, serial, transitions,
+    write_file,
 };
 use protocol::keys::{self, Rig};
 use protocol::{Message, Setpoint, TeleopState, encode_to_vec};
@@ -27,12 +28,12 @@ struct SecureRig {
 impl SecureRig {
     fn new() -> Result<Self> {
         let dir = tempfile::tempdir()?;
-        let (slave_port, master_port) = (free_port()?, free_port()?);
+        let (slave_port, master_port) = (free_udp_port()?, free_udp_port()?);
         let rig = format!("sec{}", std::process::id());
         let out = dir.path().join("certs");
         let mut o = InitOptions::new(rig.clone(), &out);
-        o.slave_endpoint = format!("tls/127.0.0.1:{slave_port}");
-        o.master_endpoint = format!("tls/127.0.0.1:{master_port}");
+        o.slave_endpoint = format!("quic/127.0.0.1:{slave_port}");
+        o.master_endpoint = format!("quic/127.0.0.1:{master_port}");
         o.roles = vec![Role::Master, Role::Slave, Role::Operator];
         init(&o).context("teleop-certs init")?;
         Ok(Self {
@@ -70,7 +71,7 @@ impl SecureRig {
         let mut a = self.station_args(Role::Slave, duration);
         a.extend(args(&["--station-config", &cfg.display().to_string()]));
         let mut s = Station::start("slave-station", "slave", &a, self.path())?;
-        s.wait_listening(self.slave_port, integration_tests::WAIT)?;
+        s.wait_udp_bound(self.slave_port, integration_tests::WAIT)?;
         Ok(s)
     }
 
@@ -86,7 +87,7 @@ impl SecureRig {
         set(
             &mut c,
             "connect/endpoints",
-            format!(r#"["tls/127.0.0.1:{}"]"#, self.slave_port),
+            format!(r#"["quic/127.0.0.1:{}"]"#, self.slave_port),
         )?;
         set(&mut c, "listen/endpoints", "[]".into())?;
         set(&mut c, "connect/exit_on_failure", "true".into())?;
@@ -181,29 +182,12 @@ fn pose_as_master(
     })
 }
 
-/// Whether to skip: CI's run under the noisy-host load sets `TELEOP_UNDER_LOAD`. There a
-/// test process with TLS sessions aborted inside rustls (`Error::clone` of a corrupted value,
-/// "memory allocation of 140377986263720 bytes failed", from zenoh's TLS write loop):
-/// zenoh-link-tls 1.10.2 reads and writes one rustls stream from two tasks at once through
-/// an `UnsafeCell` (`LinkUnicastTls::inner`), a data race that the load makes likely. Said in
-/// SECURITY.md; these tests run in the unloaded pass.
-fn under_load() -> bool {
-    let skip = std::env::var_os("TELEOP_UNDER_LOAD").is_some();
-    if skip {
-        println!("skipped under load: zenoh-link-tls 1.10.2 data race (SECURITY.md)");
-    }
-    skip
-}
-
 fn cn_of(rig: &Rig, role: Role) -> String {
     common_name(rig, role)
 }
 
 #[test]
-fn the_secure_pair_engages_over_mutual_tls() -> Result<()> {
-    if under_load() {
-        return Ok(());
-    }
+fn the_secure_pair_engages_over_quic_with_mutual_tls() -> Result<()> {
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(8.0)?;
@@ -223,7 +207,7 @@ fn the_secure_pair_engages_over_mutual_tls() -> Result<()> {
     let enabled = transitions(&s).iter().any(|t| t.1 == "enabled");
     if !enabled {
         bail!(
-            "the slave never reached ENABLED over TLS\n{}\n{}",
+            "the slave never reached ENABLED over QUIC\n{}\n{}",
             master.logs(),
             slave.logs()
         );
@@ -282,9 +266,6 @@ fn require_secure_refuses_a_plain_session_naming_what_is_missing() -> Result<()>
 
 #[test]
 fn no_session_without_a_certificate_of_the_rig() -> Result<()> {
-    if under_load() {
-        return Ok(());
-    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(40.0)?;
@@ -329,22 +310,24 @@ fn no_session_without_a_certificate_of_the_rig() -> Result<()> {
         "an expired certificate got a session"
     );
 
-    // Plaintext TCP to the TLS port.
-    let mut plain = zenoh::Config::default();
-    for (k, v) in [
-        (
-            "connect/endpoints",
-            format!(r#"["tcp/127.0.0.1:{}"]"#, r.slave_port),
-        ),
-        ("connect/exit_on_failure", "true".into()),
-        ("connect/timeout_ms", "3000".into()),
-        ("scouting/multicast/enabled", "false".into()),
-    ] {
-        plain
-            .insert_json5(k, &v)
-            .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+    // Plaintext TCP and plaintext UDP to the QUIC port.
+    for proto in ["tcp", "udp"] {
+        let mut plain = zenoh::Config::default();
+        for (k, v) in [
+            (
+                "connect/endpoints",
+                format!(r#"["{proto}/127.0.0.1:{}"]"#, r.slave_port),
+            ),
+            ("connect/exit_on_failure", "true".into()),
+            ("connect/timeout_ms", "3000".into()),
+            ("scouting/multicast/enabled", "false".into()),
+        ] {
+            plain
+                .insert_json5(k, &v)
+                .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+        }
+        assert!(!opens(&rt, plain), "a plaintext {proto} peer got a session");
     }
-    assert!(!opens(&rt, plain), "a plaintext peer got a session");
 
     drop(rt);
     assert!(slave.stop(integration_tests::STOP)?, "{}", slave.logs());
@@ -357,9 +340,6 @@ fn no_session_without_a_certificate_of_the_rig() -> Result<()> {
 /// setpoint input and the slave never leaves DISABLED.
 #[test]
 fn an_authenticated_peer_of_the_wrong_role_moves_nothing() -> Result<()> {
-    if under_load() {
-        return Ok(());
-    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(40.0)?;
@@ -402,9 +382,6 @@ fn an_authenticated_peer_of_the_wrong_role_moves_nothing() -> Result<()> {
 /// reach the slave (so the zeros above are the access control's, not a broken injection).
 #[test]
 fn the_same_setpoints_with_the_masters_certificate_arrive() -> Result<()> {
-    if under_load() {
-        return Ok(());
-    }
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(40.0)?;

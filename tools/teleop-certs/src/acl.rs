@@ -4,7 +4,7 @@
 //!
 //! How zenoh applies it: each unicast transport (one per remote peer) gets an ingress and an
 //! egress filter. The *subject* is always the **remote** peer, matched on the properties of
-//! that transport (here the common name of the certificate it presented, on a `tls` link).
+//! that transport (here the common name of the certificate it presented, on a `quic` link).
 //! Ingress filters what the remote sends us, egress what we send to it. A rule allows a
 //! message when one of its key expressions *includes* the message's key expression; with
 //! `default_permission: "deny"` everything else is dropped, including everything from a peer
@@ -49,7 +49,7 @@ fn with_wild_root(keys: &[String]) -> Vec<String> {
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum Subject {
-    /// By the common name of its TLS certificate, on `tls` links only (the secure profile).
+    /// By the common name of its TLS certificate, on `quic` links only (the secure profile).
     CertCommonName(String),
     /// By its Zenoh id, on any link. **Not authenticated** (zenoh's own warning): for tests of
     /// the rules over plain TCP only, never for a deployment.
@@ -156,7 +156,7 @@ pub fn access_control_with(rig: &Rig, roles: &[Role], subject: impl Fn(Role) -> 
             Subject::CertCommonName(cn) => json!({
                 "id": role.as_str(),
                 "cert_common_names": [cn],
-                "link_protocols": ["tls"],
+                "link_protocols": ["quic"],
             }),
             Subject::ZenohId(zid) => json!({ "id": role.as_str(), "zids": [zid] }),
         });

@@ -25,7 +25,7 @@ pub enum Error {
         /// The roles given, comma-separated.
         given: String,
     },
-    /// An endpoint is not `tls/HOST:PORT`.
+    /// An endpoint is not `quic/HOST:PORT`.
     #[error("endpoint {endpoint:?}: {why}")]
     Endpoint {
         /// The endpoint given.

@@ -7,14 +7,14 @@ use protocol::keys::Rig;
 use crate::Error;
 use crate::files::{PUBLIC_FILE_MODE, create_dir, write_file};
 use crate::pki::{CertificateAuthority, DEFAULT_SANS, LeafSpec, Validity, san};
-use crate::profile::{PathStyle, Profile, ProfileFiles, TlsEndpoint};
+use crate::profile::{PathStyle, Profile, ProfileFiles, QuicEndpoint};
 use crate::role::{Role, ca_common_name, common_name};
 
 /// The slave's endpoint when none is given.
-pub const DEFAULT_SLAVE_ENDPOINT: &str = "tls/127.0.0.1:7447";
+pub const DEFAULT_SLAVE_ENDPOINT: &str = "quic/127.0.0.1:7447";
 /// The master's endpoint (for the operator console and the master's device driver) when none
 /// is given: the console port of `docs/two-host.md`.
-pub const DEFAULT_MASTER_ENDPOINT: &str = "tls/127.0.0.1:7449";
+pub const DEFAULT_MASTER_ENDPOINT: &str = "quic/127.0.0.1:7449";
 /// Validity of the certificates when none is given, days.
 pub const DEFAULT_DAYS: u32 = 365;
 
@@ -33,7 +33,7 @@ pub struct InitOptions {
     pub roles: Vec<Role>,
     /// The slave's endpoint the other peers dial.
     pub slave_endpoint: String,
-    /// What the slave listens on, if not `slave_endpoint` (e.g. `tls/0.0.0.0:7447`).
+    /// What the slave listens on, if not `slave_endpoint` (e.g. `quic/0.0.0.0:7447`).
     pub slave_listen: Option<String>,
     /// The master's endpoint the operator and the master's device driver dial.
     pub master_endpoint: String,
@@ -118,7 +118,7 @@ pub fn init(opts: &InitOptions) -> Result<InitReport, Error> {
             });
         }
     }
-    let slave_connect = TlsEndpoint::parse(&opts.slave_endpoint)?;
+    let slave_connect = QuicEndpoint::parse(&opts.slave_endpoint)?;
     if slave_connect.is_unspecified() {
         return Err(Error::Endpoint {
             endpoint: opts.slave_endpoint.clone(),
@@ -128,10 +128,10 @@ pub fn init(opts: &InitOptions) -> Result<InitReport, Error> {
         });
     }
     let slave_listen = match &opts.slave_listen {
-        Some(e) => TlsEndpoint::parse(e)?,
+        Some(e) => QuicEndpoint::parse(e)?,
         None => slave_connect.clone(),
     };
-    let master_connect = TlsEndpoint::parse(&opts.master_endpoint)?;
+    let master_connect = QuicEndpoint::parse(&opts.master_endpoint)?;
     if master_connect.is_unspecified() {
         return Err(Error::Endpoint {
             endpoint: opts.master_endpoint.clone(),
@@ -141,7 +141,7 @@ pub fn init(opts: &InitOptions) -> Result<InitReport, Error> {
         });
     }
     let master_listen = match &opts.master_listen {
-        Some(e) => TlsEndpoint::parse(e)?,
+        Some(e) => QuicEndpoint::parse(e)?,
         None => master_connect.clone(),
     };
     let sans: Vec<String> = if opts.sans.is_empty() {

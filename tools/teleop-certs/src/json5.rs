@@ -201,13 +201,13 @@ mod tests {
                 Entry::new("mode", json!("peer")).comment("the mode"),
                 Entry::new(
                     "link",
-                    vec![Entry::new("protocols", json!(["tls"])).comment("a\nb")],
+                    vec![Entry::new("protocols", json!(["quic"])).comment("a\nb")],
                 ),
                 Entry::new("rules", json!([{ "id": "x\"y" }])),
             ],
         );
         assert!(doc.starts_with("// head\n{\n  // the mode\n  mode: \"peer\",\n"));
-        assert!(doc.contains("    // a\n    // b\n    protocols: [\"tls\"],\n"));
+        assert!(doc.contains("    // a\n    // b\n    protocols: [\"quic\"],\n"));
         assert!(doc.contains("id: \"x\\\"y\""), "{doc}");
     }
 }

@@ -1,6 +1,6 @@
 //! The secure deployment profile of a teleoperation rig (issue 10): a test certificate
 //! authority, per-role TLS certificates and keys, and the matching Zenoh 1.10.2 configuration
-//! (mutual TLS, TLS only, access control by certificate common name) and station
+//! (QUIC only with mutual TLS, access control by certificate common name) and station
 //! configuration snippets.
 //!
 //! The `teleop-certs` binary is [`init`] on the command line. The rest is for other crates'
@@ -30,7 +30,7 @@ pub use crate::init::{
     DEFAULT_DAYS, DEFAULT_MASTER_ENDPOINT, DEFAULT_SLAVE_ENDPOINT, InitOptions, InitReport, init,
 };
 pub use crate::pki::{CertificateAuthority, DEFAULT_SANS, IssuedCert, LeafSpec, Validity};
-pub use crate::profile::{MAX_MESSAGE_SIZE, PathStyle, ProfileFiles, TlsEndpoint};
+pub use crate::profile::{MAX_MESSAGE_SIZE, PathStyle, ProfileFiles, QuicEndpoint};
 pub use crate::role::{
     Permissions, Role, UnknownRole, ca_common_name, common_name, liveliness_key,
 };

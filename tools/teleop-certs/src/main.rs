@@ -18,7 +18,7 @@ struct Cli {
 
 const ABOUT: &str = "\
 Makes the certificates and configuration files of a rig's secure profile: the stations and the \
-operator console then talk only over mutually authenticated TLS, and each may only publish and \
+operator console then talk only over QUIC with mutually authenticated TLS, and each may only publish and \
 subscribe to what its role needs (Zenoh access control by certificate common name).
 
 Quick start (one machine):
@@ -42,7 +42,7 @@ snippets and a README, in one directory (DIR):
 
   ca.pem, ca-key.pem              the test CA (common name teleop-<rig>-ca)
   <role>.pem, <role>-key.pem      each role's certificate (common name teleop-<rig>-<role>) and key
-  <role>.json5                    each role's zenoh config: TLS only, mutual TLS, access control
+  <role>.json5                    each role's zenoh config: QUIC only, mutual TLS, access control
   master-station.toml, slave-station.toml   the stations' config snippets (the rig)
   README.txt                      what each file is and how to start the secure pair
 
@@ -85,18 +85,18 @@ struct InitArgs {
     roles: Vec<Role>,
     /// The slave's endpoint, which the master, the console and the robot driver dial; the
     /// slave listens on it too unless --slave-listen says otherwise. On two hosts: the slave
-    /// host's address, e.g. tls/10.0.0.2:7447.
-    #[arg(long, value_name = "tls/HOST:PORT", default_value = DEFAULT_SLAVE_ENDPOINT)]
+    /// host's address, e.g. quic/10.0.0.2:7447.
+    #[arg(long, value_name = "quic/HOST:PORT", default_value = DEFAULT_SLAVE_ENDPOINT)]
     slave_endpoint: String,
-    /// What the slave listens on, if not --slave-endpoint (e.g. tls/0.0.0.0:7447).
-    #[arg(long, value_name = "tls/HOST:PORT")]
+    /// What the slave listens on, if not --slave-endpoint (e.g. quic/0.0.0.0:7447).
+    #[arg(long, value_name = "quic/HOST:PORT")]
     slave_listen: Option<String>,
     /// The master's endpoint, which the console and the master's device driver dial (the
     /// master listens on it only if one of those roles is made).
-    #[arg(long, value_name = "tls/HOST:PORT", default_value = DEFAULT_MASTER_ENDPOINT)]
+    #[arg(long, value_name = "quic/HOST:PORT", default_value = DEFAULT_MASTER_ENDPOINT)]
     master_endpoint: String,
     /// What the master listens on, if not --master-endpoint.
-    #[arg(long, value_name = "tls/HOST:PORT")]
+    #[arg(long, value_name = "quic/HOST:PORT")]
     master_listen: Option<String>,
     /// Host names and IP addresses every certificate is valid for (repeatable; default
     /// localhost and 127.0.0.1). A station's certificate also gets the host of its endpoint:

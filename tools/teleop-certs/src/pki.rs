@@ -1,5 +1,5 @@
 //! A test certificate authority and the leaf certificates it signs, built with `rcgen`
-//! (ECDSA P-256 keys, PKCS#8 PEM, which zenoh's TLS link reads).
+//! (ECDSA P-256 keys, PKCS#8 PEM, which zenoh's QUIC link reads).
 //!
 //! Also usable from other crates' tests, e.g. for hostile peers:
 //!
@@ -345,7 +345,7 @@ mod tests {
         for ok in ["localhost", "127.0.0.1", "::1", "slave-host.lab", "*.lab"] {
             assert!(san(ok).is_ok(), "{ok}");
         }
-        for bad in ["", "a b", "-x", "x..y", "é.lab", "tls/127.0.0.1:7447"] {
+        for bad in ["", "a b", "-x", "x..y", "é.lab", "quic/127.0.0.1:7447"] {
             assert!(
                 matches!(san(bad), Err(Error::SubjectAltName { .. })),
                 "{bad}"

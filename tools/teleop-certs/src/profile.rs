@@ -21,8 +21,8 @@ pub const MAX_MESSAGE_SIZE: usize = 16 * protocol::MAX_MESSAGE_LEN;
 
 /// How the configuration files name the certificate and key files.
 ///
-/// Zenoh opens them as given (`zenoh-link-tls` `src/utils.rs`, and the same loader in
-/// `zenoh-link-commons` 1.10.2 `src/quic/utils.rs`: `tokio::fs::read(path)`,
+/// Zenoh opens them as given (the loader of `zenoh-link-commons` 1.10.2 `src/quic/utils.rs`,
+/// as `zenoh-link-tls`'s: `tokio::fs::read(path)`,
 /// `File::open(path)`), i.e. a relative path is relative to the **current directory of the
 /// process** that opens the session, not to the configuration file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -38,35 +38,36 @@ pub enum PathStyle {
     Relative,
 }
 
-/// A `tls/HOST:PORT` endpoint.
+/// A `quic/HOST:PORT` endpoint.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TlsEndpoint {
+pub struct QuicEndpoint {
     text: String,
     host: String,
 }
 
-impl TlsEndpoint {
-    /// Parses `tls/HOST:PORT` (HOST a name, an IPv4 address or `[IPv6]`; PORT 1-65535).
+impl QuicEndpoint {
+    /// Parses `quic/HOST:PORT` (HOST a name, an IPv4 address or `[IPv6]`; PORT 1-65535).
     ///
     /// ```
-    /// use teleop_certs::TlsEndpoint;
-    /// let e = TlsEndpoint::parse("tls/[::1]:7447").unwrap();
-    /// assert_eq!((e.as_str(), e.host()), ("tls/[::1]:7447", "::1"));
-    /// assert!(TlsEndpoint::parse("tcp/127.0.0.1:7447").is_err());
+    /// use teleop_certs::QuicEndpoint;
+    /// let e = QuicEndpoint::parse("quic/[::1]:7447").unwrap();
+    /// assert_eq!((e.as_str(), e.host()), ("quic/[::1]:7447", "::1"));
+    /// assert!(QuicEndpoint::parse("tcp/127.0.0.1:7447").is_err());
     /// ```
     pub fn parse(text: &str) -> Result<Self, Error> {
         let bad = |why: &str| Error::Endpoint {
             endpoint: text.to_owned(),
             why: why.to_owned(),
         };
-        let Some(address) = text.strip_prefix("tls/") else {
+        let Some(address) = text.strip_prefix("quic/") else {
             return Err(bad(
-                "the secure profile uses TLS only: write it as tls/HOST:PORT, e.g. tls/10.0.0.2:7447",
+                "the secure profile uses QUIC (TLS 1.3) only: write it as quic/HOST:PORT, e.g. quic/10.0.0.2:7447 \
+                 (not tls/: zenoh 1.10.2's TLS-over-TCP link is unsound, eclipse-zenoh/zenoh#2557)",
             ));
         };
         if address.contains(['?', '#', ',', '/']) || address.chars().any(char::is_whitespace) {
             return Err(bad(
-                "expected tls/HOST:PORT with no metadata or configuration part",
+                "expected quic/HOST:PORT with no metadata or configuration part",
             ));
         }
         let Some((host, port)) = address.rsplit_once(':') else {
@@ -185,12 +186,12 @@ pub(crate) struct Profile<'a> {
     pub rig: &'a Rig,
     pub roles: &'a [Role],
     /// The slave's address the others dial, and what it listens on.
-    pub slave_connect: &'a TlsEndpoint,
-    pub slave_listen: &'a TlsEndpoint,
+    pub slave_connect: &'a QuicEndpoint,
+    pub slave_listen: &'a QuicEndpoint,
     /// The master's address for the operator and the master's device driver, and what it
     /// listens on.
-    pub master_connect: &'a TlsEndpoint,
-    pub master_listen: &'a TlsEndpoint,
+    pub master_connect: &'a QuicEndpoint,
+    pub master_listen: &'a QuicEndpoint,
     /// The files as the configuration files name them (see [`PathStyle`]).
     pub named: ProfileFiles,
     pub style: PathStyle,
@@ -213,7 +214,7 @@ impl Profile<'_> {
         self.has(Role::Operator) || self.has(Role::MasterDevice)
     }
 
-    fn listens_on(&self, role: Role) -> Option<&TlsEndpoint> {
+    fn listens_on(&self, role: Role) -> Option<&QuicEndpoint> {
         match role {
             Role::Slave => Some(self.slave_listen),
             Role::Master if self.master_listens() => Some(self.master_listen),
@@ -221,7 +222,7 @@ impl Profile<'_> {
         }
     }
 
-    fn connects_to(&self, role: Role) -> Vec<&TlsEndpoint> {
+    fn connects_to(&self, role: Role) -> Vec<&QuicEndpoint> {
         match role {
             Role::Master | Role::SlaveRobot => vec![self.slave_connect],
             Role::Operator => vec![self.slave_connect, self.master_connect],
@@ -259,7 +260,7 @@ impl Profile<'_> {
         let cn = common_name(self.rig, role);
         let listen: Vec<&str> = self
             .listens_on(role)
-            .map(TlsEndpoint::as_str)
+            .map(QuicEndpoint::as_str)
             .into_iter()
             .collect();
         let connect: Vec<&str> = self.connects_to(role).iter().map(|e| e.as_str()).collect();
@@ -282,12 +283,12 @@ impl Profile<'_> {
             }
         };
         let header = format!(
-            "Zenoh 1.10.2 configuration of the {role} of rig {rig:?}: secure profile (mutual TLS,\n\
-             access control), written by teleop-certs {version}.\n\
+            "Zenoh 1.10.2 configuration of the {role} of rig {rig:?}: secure profile (QUIC with\n\
+             mutual TLS, access control), written by teleop-certs {version}.\n\
              This peer's certificate: {cert} (common name {cn}).\n\
              Zenoh opens the certificate and key files below relative to the current directory\n\
              of the process, not to this file. Here they are {paths}.\n\
-             Needs zenoh built with the `transport_tls` feature.",
+             Needs zenoh built with the `transport_quic` feature.",
             rig = self.rig.as_str(),
             version = env!("CARGO_PKG_VERSION"),
             cert = path_str(&f.cert(role))?,
@@ -297,7 +298,7 @@ impl Profile<'_> {
                 .comment("The test CA: the only one trusted, for both directions."),
             Entry::new("listen_certificate", json!(path_str(&f.cert(role))?)).comment(
                 "One certificate per role, valid as server and client: every peer has both halves, so a\n\
-                 `--listen`/`--connect` given on the command line works with TLS too.",
+                 `--listen`/`--connect` given on the command line works with QUIC too.",
             ),
             Entry::new("listen_private_key", json!(path_str(&f.key(role))?)),
             Entry::new("connect_certificate", json!(path_str(&f.cert(role))?)),
@@ -358,8 +359,12 @@ impl Profile<'_> {
                     Entry::new(
                         "link",
                         vec![
-                            Entry::new("protocols", json!(["tls"]))
-                                .comment("TLS only: no TCP, UDP or QUIC session can be opened or accepted."),
+                            Entry::new("protocols", json!(["quic"]))
+                                .comment(
+                                    "QUIC only (TLS 1.3 inside): no TCP, UDP or TLS-over-TCP session can be opened or\n\
+                                     accepted. Not tls/: zenoh-link-tls 1.10.2 reads and writes one rustls stream from\n\
+                                     two tasks at once (eclipse-zenoh/zenoh#2557).",
+                                ),
                             Entry::new(
                                 "rx",
                                 vec![Entry::new("max_message_size", json!(MAX_MESSAGE_SIZE)).comment(
@@ -388,7 +393,7 @@ impl Profile<'_> {
     }
 
     /// Which endpoint of `role` others dial (for counting incoming sessions).
-    fn connect_target(&self, role: Role) -> Option<&TlsEndpoint> {
+    fn connect_target(&self, role: Role) -> Option<&QuicEndpoint> {
         match role {
             Role::Slave => Some(self.slave_connect),
             Role::Master if self.master_listens() => Some(self.master_connect),
@@ -416,7 +421,7 @@ impl Profile<'_> {
         Ok(Some(format!(
             "# {binary} configuration for rig {rig:?}, secure profile, written by teleop-certs {version}.\n\
              # Every field not set here keeps its default ({binary} --print-default-config).\n\
-             # The station config has no field for a zenoh config file: pass the TLS and access-control\n\
+             # The station config has no field for a zenoh config file: pass the QUIC/TLS and access-control\n\
              # settings with --config:\n\
              #   {binary} --station-config {this_q} --config {zenoh_q}\n\
              rig = {rig_toml}\n{external}",
@@ -454,7 +459,7 @@ impl Profile<'_> {
             ));
             files.push((
                 format!("{role}.json5"),
-                format!("zenoh config of the {role}: mutual TLS, TLS only, access control"),
+                format!("zenoh config of the {role}: QUIC only, mutual TLS, access control"),
             ));
             if role.station().is_some() {
                 files.push((
@@ -482,7 +487,7 @@ impl Profile<'_> {
             text.push_str(&format!("  {name:width$}  {what}\n"));
         }
         text.push_str(&format!(
-            "\nStart the secure pair (from the workspace root; zenoh must be built with `transport_tls`):\n\n\
+            "\nStart the secure pair (from the workspace root; zenoh must be built with `transport_quic`):\n\n\
              \x20 target/release/slave-station --station-config {ss} --config {sz}\n\
              \x20 target/release/master-station --station-config {ms} --config {mz}\n\n\
              The slave listens on {sl} and the master dials it at {sc}",
@@ -508,7 +513,7 @@ impl Profile<'_> {
             ));
         }
         text.push_str(
-            "\nDo not add --listen/--connect with tcp/ or udp/ endpoints: the configs allow TLS only.\n\
+            "\nDo not add --listen/--connect with tcp/ or udp/ endpoints: the configs allow QUIC only.\n\
              To start over, run teleop-certs init again with --force (it replaces every file above).\n",
         );
         Ok(text)
@@ -530,26 +535,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn endpoints_that_are_and_are_not_tls() {
-        for ok in ["tls/127.0.0.1:7447", "tls/slave-host:1", "tls/[::]:7447"] {
-            assert!(TlsEndpoint::parse(ok).is_ok(), "{ok}");
+    fn endpoints_that_are_and_are_not_quic() {
+        for ok in ["quic/127.0.0.1:7447", "quic/slave-host:1", "quic/[::]:7447"] {
+            assert!(QuicEndpoint::parse(ok).is_ok(), "{ok}");
         }
         for bad in [
             "tcp/127.0.0.1:7447",
-            "tls/127.0.0.1",
-            "tls/127.0.0.1:0",
-            "tls/:7447",
-            "tls/::1:7447",
-            "tls/127.0.0.1:7447?iface=lo",
-            "tls/127.0.0.1:70000",
+            "quic/127.0.0.1",
+            "quic/127.0.0.1:0",
+            "quic/:7447",
+            "quic/::1:7447",
+            "quic/127.0.0.1:7447?iface=lo",
+            "quic/127.0.0.1:70000",
         ] {
             assert!(
-                matches!(TlsEndpoint::parse(bad), Err(Error::Endpoint { .. })),
+                matches!(QuicEndpoint::parse(bad), Err(Error::Endpoint { .. })),
                 "{bad}"
             );
         }
         assert!(
-            TlsEndpoint::parse("tls/0.0.0.0:7447")
+            QuicEndpoint::parse("quic/0.0.0.0:7447")
                 .expect("ok")
                 .is_unspecified()
         );

@@ -1,8 +1,8 @@
 //! The generated access-control rules, enforced by real zenoh 1.10.2 peer sessions on
 //! loopback.
 //!
-//! This build of zenoh has no TLS link (the workspace enables `transport_tcp` and
-//! `transport_udp` only), so the test takes each role's generated configuration, switches it
+//! The rules alone, without certificates (the QUIC pair with certificates is
+//! `tests/tests/secure.rs`): the test takes each role's generated configuration, switches it
 //! to TCP and recognises the peers by Zenoh id instead of certificate common name
 //! ([`teleop_certs::Subject::ZenohId`]): the same rules, the same three-peer topology (the
 //! slave listens, the master dials it and listens for the console, the console dials both),

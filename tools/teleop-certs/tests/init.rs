@@ -69,8 +69,8 @@ fn certificates_have_the_role_common_names_and_the_rig_ca_as_issuer() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let mut opts = InitOptions::new("bench", tmp.path());
     opts.roles = Role::ALL.to_vec();
-    opts.slave_endpoint = "tls/10.0.0.2:7447".into();
-    opts.slave_listen = Some("tls/0.0.0.0:7447".into());
+    opts.slave_endpoint = "quic/10.0.0.2:7447".into();
+    opts.slave_listen = Some("quic/0.0.0.0:7447".into());
     init(&opts).expect("init");
     let files = ProfileFiles::new(tmp.path());
 
@@ -226,10 +226,10 @@ fn bad_inputs_are_clear_errors_and_write_nothing() {
         ),
         (
             &["--rig", "r", "--slave-endpoint", "tcp/127.0.0.1:7447"],
-            &["tcp/127.0.0.1:7447", "TLS only"],
+            &["tcp/127.0.0.1:7447", "QUIC (TLS 1.3) only"],
         ),
         (
-            &["--rig", "r", "--slave-endpoint", "tls/0.0.0.0:7447"],
+            &["--rig", "r", "--slave-endpoint", "quic/0.0.0.0:7447"],
             &["wildcard", "--slave-listen"],
         ),
         (&["--rig", "r", "--san", "not a name"], &["\"not a name\""]),
@@ -274,7 +274,7 @@ fn every_zenoh_config_parses_with_zenoh_and_says_what_the_profile_needs() {
                 .unwrap_or_else(|e| panic!("{role}: {k}: {e}"))
         };
         assert_eq!(get("mode"), "\"peer\"", "{role}");
-        assert_eq!(get("transport/link/protocols"), "[\"tls\"]");
+        assert_eq!(get("transport/link/protocols"), "[\"quic\"]");
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("scouting/gossip/enabled"), "false");
         assert_eq!(get("transport/link/tls/enable_mtls"), "true");
@@ -302,19 +302,19 @@ fn every_zenoh_config_parses_with_zenoh_and_says_what_the_profile_needs() {
         let (listen, connect) = (get("listen/endpoints"), get("connect/endpoints"));
         match role {
             Role::Slave => {
-                assert_eq!(listen, "[\"tls/127.0.0.1:7447\"]");
+                assert_eq!(listen, "[\"quic/127.0.0.1:7447\"]");
                 assert_eq!(connect, "[]");
             }
             Role::Master => {
-                assert_eq!(listen, "[\"tls/127.0.0.1:7449\"]");
-                assert_eq!(connect, "[\"tls/127.0.0.1:7447\"]");
+                assert_eq!(listen, "[\"quic/127.0.0.1:7449\"]");
+                assert_eq!(connect, "[\"quic/127.0.0.1:7447\"]");
             }
             Role::Operator => {
                 assert_eq!(listen, "[]");
-                assert_eq!(connect, "[\"tls/127.0.0.1:7447\",\"tls/127.0.0.1:7449\"]");
+                assert_eq!(connect, "[\"quic/127.0.0.1:7447\",\"quic/127.0.0.1:7449\"]");
             }
-            Role::MasterDevice => assert_eq!(connect, "[\"tls/127.0.0.1:7449\"]"),
-            _ => assert_eq!(connect, "[\"tls/127.0.0.1:7447\"]"),
+            Role::MasterDevice => assert_eq!(connect, "[\"quic/127.0.0.1:7449\"]"),
+            _ => assert_eq!(connect, "[\"quic/127.0.0.1:7447\"]"),
         }
 
         let acl = acl_of(&config);
@@ -335,7 +335,7 @@ fn every_zenoh_config_parses_with_zenoh_and_says_what_the_profile_needs() {
                 .collect::<Vec<_>>()
         );
         for s in acl["subjects"].as_array().expect("subjects") {
-            assert_eq!(s["link_protocols"], serde_json::json!(["tls"]));
+            assert_eq!(s["link_protocols"], serde_json::json!(["quic"]));
         }
         // The file's comment states the number and why.
         let text = std::fs::read_to_string(&path).expect("read");
