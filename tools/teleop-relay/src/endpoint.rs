@@ -1,4 +1,5 @@
-//! Endpoints as zenoh writes them: `tcp/HOST:PORT`, `udp/HOST:PORT`, `tls/HOST:PORT`.
+//! Endpoints as zenoh writes them: `tcp/HOST:PORT`, `udp/HOST:PORT`, `tls/HOST:PORT`,
+//! `quic/HOST:PORT`.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::sync::{Arc, Mutex};
@@ -12,6 +13,16 @@ pub enum Protocol {
     Tls,
     /// zenoh over UDP.
     Udp,
+    /// zenoh over QUIC (the secure profile; relayed as UDP datagrams, which QUIC encrypts
+    /// end to end: the relay reads nothing of them).
+    Quic,
+}
+
+impl Protocol {
+    /// Whether the relay carries it as datagrams (UDP, QUIC) rather than as a stream.
+    pub fn is_datagram(self) -> bool {
+        matches!(self, Self::Udp | Self::Quic)
+    }
 }
 
 /// A parsed endpoint.
@@ -47,7 +58,8 @@ impl Endpoint {
             "tcp" => Protocol::Tcp,
             "tls" => Protocol::Tls,
             "udp" => Protocol::Udp,
-            _ => return Err(err("the relay forwards tcp, tls and udp endpoints")),
+            "quic" => Protocol::Quic,
+            _ => return Err(err("the relay forwards tcp, tls, udp and quic endpoints")),
         };
         let address = rest.split('#').next().unwrap_or(rest).to_owned();
         let (host, port) = address
@@ -74,12 +86,13 @@ impl Endpoint {
             .ok_or_else(|| err("resolves to no address".into()))
     }
 
-    /// `tcp`, `tls` or `udp`.
+    /// `tcp`, `tls`, `udp` or `quic`.
     pub fn protocol_name(&self) -> &'static str {
         match self.protocol {
             Protocol::Tcp => "tcp",
             Protocol::Tls => "tls",
             Protocol::Udp => "udp",
+            Protocol::Quic => "quic",
         }
     }
 }
@@ -154,10 +167,10 @@ mod tests {
                 .contains("PROTOCOL/")
         );
         assert!(
-            Endpoint::parse("quic/h:1")
+            Endpoint::parse("serial//dev/ttyUSB0")
                 .unwrap_err()
                 .reason
-                .contains("tcp, tls and udp")
+                .contains("tcp, tls, udp and quic")
         );
         assert!(
             Endpoint::parse("tcp/h:99999")

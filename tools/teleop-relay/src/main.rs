@@ -16,7 +16,7 @@ use teleop_relay::profile::{OutageKind, PRESETS, Profile, Settings, Which, valid
 use teleop_relay::tcp::Framing;
 use teleop_relay::{control, tcp, udp};
 
-/// Impairment relay: forwards a zenoh link (TCP, TLS or UDP) between two stations and puts a
+/// Impairment relay: forwards a zenoh link (TCP, TLS, UDP or QUIC) between two stations and puts a
 /// seeded delay, jitter, loss, rate limit or outage on each direction.
 ///
 /// Point the dialling station at --listen; the relay dials --forward for each client. "up" is
@@ -28,7 +28,8 @@ use teleop_relay::{control, tcp, udp};
 #[derive(Debug, Parser)]
 #[command(version, verbatim_doc_comment, allow_negative_numbers = true)]
 struct Cli {
-    /// Endpoint to accept clients on: tcp/HOST:PORT, tls/HOST:PORT or udp/HOST:PORT.
+    /// Endpoint to accept clients on: tcp/HOST:PORT, tls/HOST:PORT, udp/HOST:PORT or
+    /// quic/HOST:PORT.
     #[arg(long, value_name = "ENDPOINT", required_unless_present_any = ["list_presets", "show_profile"])]
     listen: Option<String>,
     /// Endpoint to forward each client to (the same protocol as --listen).
@@ -268,12 +269,7 @@ fn run(cli: Cli) -> Result<()> {
     };
     let listen = Endpoint::parse(listen).context("--listen")?;
     let forward = Endpoint::parse(forward).context("--forward")?;
-    let same = matches!(
-        (listen.protocol, forward.protocol),
-        (Protocol::Udp, Protocol::Udp)
-            | (Protocol::Tcp | Protocol::Tls, Protocol::Tcp | Protocol::Tls)
-    );
-    if !same {
+    if listen.protocol.is_datagram() != forward.protocol.is_datagram() {
         bail!(
             "--listen is {} but --forward is {}: the relay forwards a link as it is",
             listen.protocol_name(),
@@ -283,7 +279,7 @@ fn run(cli: Cli) -> Result<()> {
     let forward_addr = forward.resolve().context("--forward")?;
     let listen_addr = listen.resolve().context("--listen")?;
     let seed = profile.seed.unwrap_or(1);
-    let carriage = if listen.protocol == Protocol::Udp {
+    let carriage = if listen.protocol.is_datagram() {
         Carriage::Datagram
     } else {
         Carriage::Stream
@@ -295,7 +291,7 @@ fn run(cli: Cli) -> Result<()> {
             .any(|i| i.duplicate > 0.0 || i.reorder > 0.0)
     {
         tracing::warn!(
-            "duplicate and reorder apply to UDP only: a TCP stream is relayed in order, once"
+            "duplicate and reorder apply to UDP and QUIC only: a TCP stream is relayed in order, once"
         );
     }
     let framing = match (cli.framing, listen.protocol) {

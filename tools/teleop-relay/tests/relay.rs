@@ -1376,7 +1376,21 @@ fn binary_rejects_bad_flags_and_profiles_naming_them() {
             .into_iter()
             .map(String::from)
             .collect(),
-            vec!["--listen", "tcp, tls and udp"],
+            vec!["--listen is quic", "--forward is tcp"],
+        ),
+        (
+            vec![
+                "--listen",
+                "ws/127.0.0.1:0",
+                "--forward",
+                "tcp/127.0.0.1:9",
+                "--duration",
+                "2",
+            ]
+            .into_iter()
+            .map(String::from)
+            .collect(),
+            vec!["--listen", "tcp, tls, udp and quic"],
         ),
         (
             vec![
