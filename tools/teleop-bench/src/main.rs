@@ -38,6 +38,14 @@
 //! **bare via router**: the same ping-pong, ping and pong both clients of a router of their
 //! own, so that the router's cost shows for zenoh alone and for the stations side by side.
 //!
+//! With the `secure` variant the stations of that phase run the secure profile
+//! (`teleop-certs init` for a rig of the run's own: QUIC with mutual TLS 1.3, access control
+//! denying by default, `--require-secure`), and the run has a phase after bare A, **bare
+//! secure**: the same ping-pong on that profile (ping with the master's certificate and
+//! configuration, pong with the slave's, on the rig's setpoint and slave-state keys, which
+//! its access control allows), so the cost of security shows for zenoh alone (bare secure
+//! against bare) and for the stations (`secure` against `default`) in one run.
+//!
 //! The station round trip minus the slave's tick wait is computed **sample by sample**: the
 //! master's per-setpoint round trip joined by setpoint `seq` with the slave's tick wait of the
 //! same setpoint. The binaries are found next to this executable (`target/<profile>/`).
@@ -51,8 +59,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use integration_tests::{
-    SLAVE_NEAR_START_TOML, free_port, read_json, start_master, start_slave, write_file,
+    SLAVE_NEAR_START_TOML, free_port, free_udp_port, read_json, start_slave, write_file,
 };
+use protocol::keys::{self, Rig};
 use protocol::{
     JointVec, MAX_MESSAGE_LEN, Message, Setpoint, SlaveState, Spd2, TeleopState, decode_as, encode,
 };
@@ -63,6 +72,7 @@ use station_runtime::recorder::unix_time_ns;
 use station_runtime::rt::{RtLoop, StopFlag, monotonic_ns};
 use station_runtime::station::{init_tracing, station_tokio_runtime, stop_on_signals, write_json};
 use teleop::stats::{LatencyHistogram, Percentiles};
+use teleop_certs::{InitOptions, ProfileFiles, Role};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -131,7 +141,9 @@ struct RunArgs {
     /// defaults with the slave's loop free-running: `phase_lock_wait_us = 0`), `router` (the
     /// defaults, but both stations in `--mode client` connected to a `teleop-bench router`
     /// process instead of to each other; the run then also measures the bare ping-pong through
-    /// such a router).
+    /// such a router), `secure` (the defaults on the secure profile: QUIC with mutual TLS,
+    /// access control, `--require-secure`; the run then also measures the bare ping-pong on
+    /// that profile).
     #[arg(long, value_delimiter = ',', default_value = "default,unlocked")]
     variants: Vec<Variant>,
     /// Zenoh transport of every session of the run, bare and stations alike (the stations'
@@ -160,6 +172,8 @@ enum Variant {
     Unlocked,
     /// Defaults, but both stations zenoh clients of a `teleop-bench router` process.
     Router,
+    /// Defaults on the secure profile (QUIC, mutual TLS 1.3, access control).
+    Secure,
 }
 
 impl Variant {
@@ -171,6 +185,7 @@ impl Variant {
             Self::Shared => "shared",
             Self::Unlocked => "unlocked",
             Self::Router => "router",
+            Self::Secure => "secure",
         }
     }
 
@@ -221,8 +236,16 @@ impl Variant {
 
 #[derive(Debug, Args)]
 struct PingArgs {
+    /// Where pong listens (or the router), unless `--config` names it.
+    #[arg(long, required_unless_present = "config")]
+    connect: Option<String>,
+    /// A zenoh configuration file (the secure profile's `master.json5`).
     #[arg(long)]
-    connect: String,
+    config: Option<PathBuf>,
+    /// Put on this rig's setpoint key and take its slave-state key (what the secure profile's
+    /// access control lets the master do) instead of `KEY/ping` and `KEY/pong`.
+    #[arg(long)]
+    rig: Option<String>,
     /// Zenoh mode (peer unless given: `client` through a router).
     #[arg(long, value_enum)]
     mode: Option<Mode>,
@@ -244,11 +267,18 @@ struct PingArgs {
 #[derive(Debug, Args)]
 struct PongArgs {
     /// Where it listens (peer to peer), or
-    #[arg(long, required_unless_present = "connect")]
+    #[arg(long, required_unless_present_any = ["connect", "config"])]
     listen: Option<String>,
-    /// the router it connects to (with `--mode client`).
+    /// the router it connects to (with `--mode client`), or
     #[arg(long)]
     connect: Option<String>,
+    /// a zenoh configuration file (the secure profile's `slave.json5`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Take this rig's setpoint key and put on its slave-state key (what the secure profile's
+    /// access control lets the slave do) instead of `KEY/ping` and `KEY/pong`.
+    #[arg(long)]
+    rig: Option<String>,
     #[arg(long, value_enum)]
     mode: Option<Mode>,
     #[arg(long, value_enum)]
@@ -324,17 +354,48 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
 
+/// The ping side's (put, subscription) keys: `KEY/ping` and `KEY/pong`, or with a rig the
+/// stations' own setpoint and slave-state keys, subscribed the way the stations subscribe.
+fn ping_keys(key: &str, rig: Option<&str>) -> Result<(String, String)> {
+    Ok(match rig {
+        Some(r) => {
+            let rig = Rig::new(r).with_context(|| format!("--rig {r}"))?;
+            (
+                keys::setpoint(&rig),
+                keys::subscription(&keys::slave_state(&rig)),
+            )
+        }
+        None => (format!("{key}/ping"), format!("{key}/pong")),
+    })
+}
+
+/// The pong side's (put, subscription) keys, the mirror of [`ping_keys`].
+fn pong_keys(key: &str, rig: Option<&str>) -> Result<(String, String)> {
+    Ok(match rig {
+        Some(r) => {
+            let rig = Rig::new(r).with_context(|| format!("--rig {r}"))?;
+            (
+                keys::slave_state(&rig),
+                keys::subscription(&keys::setpoint(&rig)),
+            )
+        }
+        None => (format!("{key}/pong"), format!("{key}/ping")),
+    })
+}
+
 async fn ping(a: PingArgs) -> Result<()> {
     let net = NetArgs {
+        config: a.config.clone(),
         mode: a.mode,
-        connect: vec![a.connect.clone()],
+        connect: a.connect.iter().cloned().collect(),
         transport: Some(a.transport),
         cfg: a.cfg.clone(),
         ..NetArgs::default()
     };
+    let (put_key, sub_key) = ping_keys(&a.key, a.rig.as_deref())?;
     let session = net.open().await?;
     let publisher = session
-        .declare_publisher(format!("{}/ping", a.key))
+        .declare_publisher(put_key)
         .congestion_control(CongestionControl::Drop)
         .priority(Priority::RealTime)
         .express(true)
@@ -344,7 +405,7 @@ async fn ping(a: PingArgs) -> Result<()> {
     let times = Arc::new(RoundTrips::new(capacity));
     let acks = Arc::clone(&times);
     let _sub = session
-        .declare_subscriber(format!("{}/pong", a.key))
+        .declare_subscriber(sub_key)
         .callback(move |sample| {
             let now = monotonic_ns();
             if let Ok(st) = decode_as::<SlaveState>(&sample.payload().to_bytes()) {
@@ -414,6 +475,7 @@ async fn pong(a: PongArgs) -> Result<()> {
     let stop = StopFlag::new();
     stop_on_signals(stop.clone())?;
     let net = NetArgs {
+        config: a.config.clone(),
         mode: a.mode,
         listen: a.listen.iter().cloned().collect(),
         connect: a.connect.iter().cloned().collect(),
@@ -421,9 +483,10 @@ async fn pong(a: PongArgs) -> Result<()> {
         cfg: a.cfg.clone(),
         ..NetArgs::default()
     };
+    let (put_key, sub_key) = pong_keys(&a.key, a.rig.as_deref())?;
     let session = net.open().await?;
     let publisher = session
-        .declare_publisher(format!("{}/pong", a.key))
+        .declare_publisher(put_key)
         .congestion_control(CongestionControl::Drop)
         .priority(Priority::RealTime)
         .express(true)
@@ -435,7 +498,7 @@ async fn pong(a: PongArgs) -> Result<()> {
     let put_time = Arc::new(Mutex::new(LatencyHistogram::new()));
     let cb_put_time = Arc::clone(&put_time);
     let _sub = session
-        .declare_subscriber(format!("{}/ping", a.key))
+        .declare_subscriber(sub_key)
         .callback(move |sample| {
             if let Ok(sp) = decode_as::<Setpoint>(&sample.payload().to_bytes()) {
                 let mut st = template;
@@ -586,34 +649,96 @@ fn process_cpu_s(pid: u32) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-/// One bare ping-pong phase: per-setpoint round trips (ns) after the warm-up, and the put
-/// durations of ping and pong. Peer to peer (pong listens, ping connects), or `via_router`:
-/// both zenoh clients of a `teleop-bench router` of their own.
-fn bare_phase(
-    a: &RunArgs,
-    dir: &Path,
-    tag: &str,
-    via_router: bool,
-) -> Result<(Vec<u64>, Percentiles, Percentiles)> {
+/// A rig's secure profile for one phase (`teleop-certs init` under `dir`): roles master and
+/// slave, the slave listening on `quic/127.0.0.1:<port>`, a free UDP port.
+struct SecureProfile {
+    files: ProfileFiles,
+    rig: String,
+    port: u16,
+}
+
+impl SecureProfile {
+    fn new(dir: &Path, tag: &str) -> Result<Self> {
+        let port = free_udp_port()?;
+        let rig = format!("bench{}{tag}", std::process::id());
+        let out = dir.join(format!("certs-{tag}"));
+        let mut o = InitOptions::new(rig.clone(), &out);
+        o.slave_endpoint = format!("quic/127.0.0.1:{port}");
+        o.master_endpoint = format!("quic/127.0.0.1:{}", free_udp_port()?);
+        o.roles = vec![Role::Master, Role::Slave];
+        teleop_certs::init(&o).context("teleop-certs init")?;
+        Ok(Self {
+            files: ProfileFiles::new(out),
+            rig,
+            port,
+        })
+    }
+
+    /// `--config <role's zenoh configuration> --rig <rig>`.
+    fn args(&self, role: Role) -> Vec<String> {
+        vec![
+            "--config".to_owned(),
+            self.files.zenoh_config(role).display().to_string(),
+            "--rig".to_owned(),
+            self.rig.clone(),
+        ]
+    }
+}
+
+/// How a bare ping-pong phase is linked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BareLink {
+    /// Peer to peer over TCP: pong listens, ping connects.
+    Direct,
+    /// Both zenoh clients of a `teleop-bench router` of their own.
+    Router,
+    /// Peer to peer on a secure profile of its own (QUIC, mutual TLS, access control).
+    Secure,
+}
+
+/// What one bare ping-pong phase measured.
+struct BarePhase {
+    /// Per-setpoint round trips after the warm-up, ns.
+    rtt: Vec<u64>,
+    /// Ping's put durations.
+    put: Percentiles,
+    /// Pong's put durations.
+    pong_put: Percentiles,
+    /// CPU time of ping and pong (and the router, if any) over the phase's wall time, % of
+    /// one core.
+    cpu_pct: f64,
+}
+
+/// One bare ping-pong phase, linked as `link`.
+fn bare_phase(a: &RunArgs, dir: &Path, tag: &str, link: BareLink) -> Result<BarePhase> {
     let key = format!("bench/{}_{tag}", std::process::id());
     let total = a.warmup + a.duration;
+    let started = Instant::now();
+    let cpu_before = children_cpu_s();
     let mut router = None;
-    let (pong_net, ping_net): (Vec<String>, Vec<String>) = if via_router {
-        let (r, port) = start_router(a, dir, tag, total + 60.0)?;
-        router = Some(r);
-        let client = vec![
-            "--connect".to_owned(),
-            format!("tcp/127.0.0.1:{port}"),
-            "--mode".to_owned(),
-            "client".to_owned(),
-        ];
-        (client.clone(), client)
-    } else {
-        let port = free_port()?;
-        (
-            vec!["--listen".to_owned(), format!("tcp/127.0.0.1:{port}")],
-            vec!["--connect".to_owned(), format!("tcp/127.0.0.1:{port}")],
-        )
+    let (pong_net, ping_net): (Vec<String>, Vec<String>) = match link {
+        BareLink::Router => {
+            let (r, port) = start_router(a, dir, tag, total + 60.0)?;
+            router = Some(r);
+            let client = vec![
+                "--connect".to_owned(),
+                format!("tcp/127.0.0.1:{port}"),
+                "--mode".to_owned(),
+                "client".to_owned(),
+            ];
+            (client.clone(), client)
+        }
+        BareLink::Direct => {
+            let port = free_port()?;
+            (
+                vec!["--listen".to_owned(), format!("tcp/127.0.0.1:{port}")],
+                vec!["--connect".to_owned(), format!("tcp/127.0.0.1:{port}")],
+            )
+        }
+        BareLink::Secure => {
+            let p = SecureProfile::new(dir, tag)?;
+            (p.args(Role::Slave), p.args(Role::Master))
+        }
     };
     let mut pong_args = vec!["pong".to_owned()];
     pong_args.extend(pong_net);
@@ -660,15 +785,28 @@ fn bare_phase(
     if let Some(r) = router.as_mut() {
         let _ = terminate(r, Duration::from_secs(10), "teleop-bench router");
     }
+    // Every child of the phase is reaped by now, so their CPU time is in ours.
+    let cpu_pct = 100.0 * (children_cpu_s() - cpu_before) / started.elapsed().as_secs_f64();
     let first = (a.warmup * f64::from(a.rate_hz)) as u64;
     let put = pct(&read_json(&out.with_extension("put.json"))?);
     let pong_put = pct(&read_json(&dir.join(format!("pong-{tag}.put.json")))?);
-    let samples = read_samples(&out, read_round_trips)?
+    let rtt: Vec<u64> = read_samples(&out, read_round_trips)?
         .into_iter()
         .filter(|r| r.setpoint_seq > first)
         .map(|r| r.rtt_ns)
         .collect();
-    Ok((samples, put, pong_put))
+    if rtt.is_empty() {
+        bail!(
+            "the bare ping-pong ({tag}) measured no round trip\n{}",
+            std::fs::read_to_string(dir.join(format!("ping-{tag}.stderr"))).unwrap_or_default()
+        );
+    }
+    Ok(BarePhase {
+        rtt,
+        put,
+        pong_put,
+        cpu_pct,
+    })
 }
 
 struct StationData {
@@ -733,7 +871,29 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
         _ => None,
     };
     let slave_started = std::time::Instant::now();
-    let (mut slave, port, client) = match &router {
+    // The slave, and how the master reaches it.
+    let (mut slave, master_net) = match &router {
+        _ if variant == Variant::Secure => {
+            let profile = SecureProfile::new(dir, "stations")?;
+            let cfg = write_file(dir, "slave.toml", &slave_toml)?;
+            let mut args = profile.args(Role::Slave);
+            args.extend([
+                "--require-secure".to_owned(),
+                "--station-config".to_owned(),
+                cfg.display().to_string(),
+                "--duration".to_owned(),
+                slave_s.to_string(),
+                "--summary".to_owned(),
+                dir.join("slave.json").display().to_string(),
+            ]);
+            args.extend(slave_extra);
+            let mut slave =
+                integration_tests::Station::start("slave-station", "slave", &args, dir)?;
+            slave.wait_udp_bound(profile.port, integration_tests::WAIT)?;
+            let mut master_net = profile.args(Role::Master);
+            master_net.push("--require-secure".to_owned());
+            (slave, master_net)
+        }
         Some((_, port)) => {
             let cfg = write_file(dir, "slave.toml", &slave_toml)?;
             let mut args = vec![
@@ -750,22 +910,34 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
             ];
             args.extend(slave_extra);
             let slave = integration_tests::Station::start("slave-station", "slave", &args, dir)?;
-            (slave, *port, vec!["--mode".to_owned(), "client".to_owned()])
+            let master_net = vec![
+                "--connect".to_owned(),
+                format!("tcp/127.0.0.1:{port}"),
+                "--mode".to_owned(),
+                "client".to_owned(),
+            ];
+            (slave, master_net)
         }
         None => {
             let port = free_port()?;
             let slave = start_slave(dir, port, slave_s, &slave_toml, &strs(&slave_extra))?;
-            (slave, port, Vec::new())
+            let master_net = vec!["--connect".to_owned(), format!("tcp/127.0.0.1:{port}")];
+            (slave, master_net)
         }
     };
     std::thread::sleep(Duration::from_millis(300));
-    let mut master_extra = vec![
+    let mut master_args = master_net;
+    master_args.extend([
         "--station-config".to_owned(),
         master_cfg.display().to_string(),
-    ];
-    master_extra.extend(client);
-    master_extra.extend(extra("master"));
-    let mut master = start_master(dir, port, master_s, "master", &strs(&master_extra))?;
+        "--duration".to_owned(),
+        master_s.to_string(),
+        "--summary".to_owned(),
+        dir.join("master.json").display().to_string(),
+    ]);
+    master_args.extend(extra("master"));
+    let mut master =
+        integration_tests::Station::start("master-station", "master", &master_args, dir)?;
     let limit = Duration::from_secs_f64(slave_s + 30.0);
     if !master.wait(limit)? {
         bail!("master-station failed\n{}", master.logs());
@@ -850,6 +1022,16 @@ struct RunResult {
     bare_router_rtt_us: Option<Percentiles>,
     /// Station round trip minus tick wait, p50, minus the bare p50 through a router.
     delta_router_p50_us: f64,
+    /// The bare ping-pong on the secure profile (runs with the `secure` variant).
+    bare_secure_rtt_us: Option<Percentiles>,
+    /// The cost of security for zenoh alone: bare secure p50 minus bare p50.
+    secure_cost_bare_p50_us: f64,
+    /// Station round trip minus tick wait, p50, minus the bare secure p50.
+    delta_secure_p50_us: f64,
+    /// Bare ping and pong, % of one core (mean of phases A and B).
+    bare_cpu_pct: f64,
+    /// Bare ping and pong on the secure profile, % of one core.
+    bare_secure_cpu_pct: f64,
     station_rtt_us: Percentiles,
     station_samples: u64,
     tick_wait_us: Percentiles,
@@ -926,13 +1108,22 @@ fn load_avg() -> f64 {
 /// result per variant, all against the same pooled bare figures.
 fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<Vec<RunResult>> {
     eprintln!("run {i}: bare ping-pong A ({} s)", a.duration);
-    let (bare_a, put_a, pong_put_a) = bare_phase(a, dir, "a", false)?;
+    let bare_a = bare_phase(a, dir, "a", BareLink::Direct)?;
     let bare_router = if a.variants.contains(&Variant::Router) {
         eprintln!(
             "run {i}: bare ping-pong through a router ({} s)",
             a.duration
         );
-        Some(bare_phase(a, dir, "router", true)?.0)
+        Some(bare_phase(a, dir, "router", BareLink::Router)?.rtt)
+    } else {
+        None
+    };
+    let bare_secure = if a.variants.contains(&Variant::Secure) {
+        eprintln!(
+            "run {i}: bare ping-pong on the secure profile ({} s)",
+            a.duration
+        );
+        Some(bare_phase(a, dir, "secure", BareLink::Secure)?)
     } else {
         None
     };
@@ -955,13 +1146,15 @@ fn one_run(a: &RunArgs, dir: &Path, i: u32) -> Result<Vec<RunResult>> {
         phases.push((variant, st, station_cpu_s, phase_load));
     }
     eprintln!("run {i}: bare ping-pong B ({} s)", a.duration);
-    let (bare_b, put_b, pong_put_b) = bare_phase(a, dir, "b", false)?;
+    let bare_b = bare_phase(a, dir, "b", BareLink::Direct)?;
     let bare = Bare {
-        a: bare_a,
-        b: bare_b,
+        put_p50_us: (bare_a.put.p50 + bare_b.put.p50) / 2.0,
+        pong_put_p50_us: (bare_a.pong_put.p50 + bare_b.pong_put.p50) / 2.0,
+        cpu_pct: (bare_a.cpu_pct + bare_b.cpu_pct) / 2.0,
+        a: bare_a.rtt,
+        b: bare_b.rtt,
         router: bare_router,
-        put_p50_us: (put_a.p50 + put_b.p50) / 2.0,
-        pong_put_p50_us: (pong_put_a.p50 + pong_put_b.p50) / 2.0,
+        secure: bare_secure.map(|p| (p.rtt, p.cpu_pct)),
     };
     Ok(phases
         .into_iter()
@@ -979,8 +1172,12 @@ struct Bare {
     b: Vec<u64>,
     /// Through a router (with the `router` variant).
     router: Option<Vec<u64>>,
+    /// On the secure profile (with the `secure` variant), and its CPU % of one core.
+    secure: Option<(Vec<u64>, f64)>,
     put_p50_us: f64,
     pong_put_p50_us: f64,
+    /// Ping and pong, % of one core (mean of phases A and B).
+    cpu_pct: f64,
 }
 
 fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -> RunResult {
@@ -1004,6 +1201,7 @@ fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -
     }
     let (rtt_minus_wait_us, matched) = hist(diffs);
     let bare_router_rtt_us = bare.router.as_ref().map(|r| hist(r.iter().copied()).0);
+    let bare_secure_rtt_us = bare.secure.as_ref().map(|s| hist(s.0.iter().copied()).0);
     let (residual_us, _) = hist(residual);
     let (slave_processing_us, _) = hist(st.slave.values().map(|s| s.1));
     let (slave_handover_us, _) = hist(st.slave.values().filter_map(|s| s.2));
@@ -1018,6 +1216,14 @@ fn result(bare: &Bare, st: &StationData, station_cpu_s: f64, variant: Variant) -
         bare_b_p50_us: hist(bare_b.iter().copied()).0.p50,
         bare_router_rtt_us,
         delta_router_p50_us: bare_router_rtt_us.map_or(f64::NAN, |b| rtt_minus_wait_us.p50 - b.p50),
+        bare_secure_rtt_us,
+        secure_cost_bare_p50_us: bare_secure_rtt_us.map_or(f64::NAN, |b| b.p50 - bare_rtt_us.p50),
+        delta_secure_p50_us: match bare_secure_rtt_us {
+            Some(b) if variant == Variant::Secure => rtt_minus_wait_us.p50 - b.p50,
+            _ => f64::NAN,
+        },
+        bare_cpu_pct: bare.cpu_pct,
+        bare_secure_cpu_pct: bare.secure.as_ref().map_or(f64::NAN, |s| s.1),
         station_rtt_us,
         station_samples,
         tick_wait_us,
@@ -1178,7 +1384,50 @@ fn metrics(runs: &[RunResult]) -> Vec<Metric> {
             |r| r.station_cpu_pct,
             None,
         ),
+        (
+            "bare ping + pong CPU (% of one core)",
+            |r| r.bare_cpu_pct,
+            None,
+        ),
     ];
+    if runs.iter().any(|r| r.bare_secure_rtt_us.is_some()) {
+        let secure: [(&'static str, Get, Option<f64>); 6] = [
+            (
+                "bare Zenoh secure (QUIC, mTLS) RTT p50 (us)",
+                |r| r.bare_secure_rtt_us.map_or(f64::NAN, |p| p.p50),
+                None,
+            ),
+            (
+                "bare Zenoh secure (QUIC, mTLS) RTT p99 (us)",
+                |r| r.bare_secure_rtt_us.map_or(f64::NAN, |p| p.p99),
+                None,
+            ),
+            (
+                "bare Zenoh secure (QUIC, mTLS) RTT max (us)",
+                |r| r.bare_secure_rtt_us.map_or(f64::NAN, |p| p.max),
+                None,
+            ),
+            (
+                "bare secure p50 - bare p50 (us)",
+                |r| r.secure_cost_bare_p50_us,
+                Some(10.0),
+            ),
+            (
+                "(RTT - wait) p50 - bare secure p50 (us)",
+                |r| r.delta_secure_p50_us,
+                None,
+            ),
+            (
+                "bare secure ping + pong CPU (% of one core)",
+                |r| r.bare_secure_cpu_pct,
+                None,
+            ),
+        ];
+        // After the peer-to-peer bare rows.
+        for (k, row) in secure.into_iter().enumerate() {
+            rows.insert(5 + k, row);
+        }
+    }
     if runs.iter().any(|r| r.bare_router_rtt_us.is_some()) {
         let via_router: [(&'static str, Get, Option<f64>); 5] = [
             (
@@ -1248,11 +1497,14 @@ fn fmt(x: f64) -> String {
 }
 
 /// The headline rows of the side-by-side table of variants.
-const COMPARED: [&str; 25] = [
+const COMPARED: [&str; 31] = [
     "bare Zenoh RTT p50 (us)",
     "bare Zenoh RTT p99 (us)",
     "bare Zenoh via router RTT p50 (us)",
     "bare Zenoh via router RTT p99 (us)",
+    "bare Zenoh secure (QUIC, mTLS) RTT p50 (us)",
+    "bare Zenoh secure (QUIC, mTLS) RTT p99 (us)",
+    "bare secure p50 - bare p50 (us)",
     "station RTT p50 (us)",
     "station RTT p99 (us)",
     "slave tick wait p50 (us)",
@@ -1260,6 +1512,7 @@ const COMPARED: [&str; 25] = [
     "RTT - tick wait p99 (us)",
     "(RTT - wait) p50 - bare p50 (us)",
     "(RTT - wait) p50 - bare via router p50 (us)",
+    "(RTT - wait) p50 - bare secure p50 (us)",
     "(RTT - wait) p50 / bare p50",
     "  slave pub hand-over p50 (us)",
     "  slave pub hand-over p99 (us)",
@@ -1274,6 +1527,8 @@ const COMPARED: [&str; 25] = [
     "slave lateness p99 (us)",
     "stations CPU, both (% of one core)",
     "router process CPU (% of one core)",
+    "bare ping + pong CPU (% of one core)",
+    "bare secure ping + pong CPU (% of one core)",
 ];
 
 fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) -> String {
@@ -1331,12 +1586,48 @@ fn markdown(a: &RunArgs, by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) 
         }
         md.push('\n');
     }
+    md.push_str(&secure_cost(by_variant));
     for (v, _, rows) in by_variant {
         md.push_str(&format!("Variant `{}`:\n\n", v.name()));
         md.push_str(&variant_table(runs, rows));
         md.push('\n');
     }
     md
+}
+
+/// With the `default` and `secure` variants in one run, the cost of the secure profile for
+/// the stations (medians over the runs of both variants' figures); empty otherwise.
+fn secure_cost(by_variant: &[(Variant, Vec<RunResult>, Vec<Metric>)]) -> String {
+    let of = |want: Variant, name: &str| {
+        by_variant
+            .iter()
+            .find(|v| v.0 == want)
+            .and_then(|v| v.2.iter().find(|m| m.name == name))
+            .map(|m| median(&m.values))
+    };
+    let wait = "RTT - tick wait p50 (us)";
+    let cpu = "stations CPU, both (% of one core)";
+    let bare = "bare secure p50 - bare p50 (us)";
+    match (
+        of(Variant::Default, wait),
+        of(Variant::Secure, wait),
+        of(Variant::Default, cpu),
+        of(Variant::Secure, cpu),
+    ) {
+        (Some(dw), Some(sw), Some(dc), Some(sc)) => format!(
+            "Cost of the secure profile (QUIC with mutual TLS 1.3 and access control against \
+             plain TCP, medians): zenoh alone {} us at p50 (target <= 10); the stations {} us \
+             at p50 of round trip minus tick wait ({} against {}), CPU of both stations {} \
+             against {} % of one core.\n\n",
+            of(Variant::Secure, bare).map_or("-".into(), fmt),
+            fmt(sw - dw),
+            fmt(sw),
+            fmt(dw),
+            fmt(sc),
+            fmt(dc),
+        ),
+        _ => String::new(),
+    }
 }
 
 fn variant_table(runs: usize, rows: &[Metric]) -> String {
@@ -1408,7 +1699,7 @@ fn run(a: &RunArgs) -> Result<()> {
     if a.variants.is_empty() {
         bail!(
             "--variants must name at least one of default, pinned, pinned-apart, shared, \
-             unlocked, router"
+             unlocked, router, secure"
         );
     }
     let mut seen = Vec::new();

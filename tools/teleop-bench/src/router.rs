@@ -47,7 +47,9 @@ pub struct RouterArgs {
     pub duration: Option<f64>,
 }
 
-/// The protocols this build of zenoh has (the workspace's `transport_tcp`, `transport_udp`).
+/// The plaintext protocols this build of zenoh has (the workspace's `transport_tcp`,
+/// `transport_udp`; its `transport_quic` needs the certificates of a secure profile, which this
+/// bench router does not take).
 const PROTOCOLS: [&str; 2] = ["tcp", "udp"];
 
 /// Checks one `--listen` endpoint: zenoh's syntax, a protocol this build has, and an explicit
