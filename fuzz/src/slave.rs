@@ -59,7 +59,7 @@ impl SetpointGate {
             (Err(RejectReason::OutOfWorkspace), Ok(d)) => {
                 assert!(!SlaveCore::reachable(&self.robot, d.position_m));
             }
-            (Err(RejectReason::Stale), Ok(d)) => {
+            (Err(RejectReason::Stale | RejectReason::FutureStamped), Ok(d)) => {
                 assert!(SlaveCore::reachable(&self.robot, d.position_m));
             }
             (Err(r), Err(e)) => assert_eq!(*r, RejectReason::of(e)),

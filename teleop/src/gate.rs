@@ -32,11 +32,15 @@ pub enum RejectReason {
     /// A valid message that spent too long on the way (queued behind an outage): see
     /// [`StalenessFilter`].
     Stale,
+    /// A valid message stamped far in the future of the sender's recent ones (more than
+    /// [`MAX_FUTURE`] below the fastest recent delivery): a forged or corrupted `sent_ns`.
+    /// It is not learnt, so it cannot move the staleness floor (see [`StalenessFilter`]).
+    FutureStamped,
 }
 
 impl RejectReason {
     /// Every reason, in order.
-    pub const ALL: [RejectReason; 8] = [
+    pub const ALL: [RejectReason; 9] = [
         Self::WrongVersion,
         Self::Malformed,
         Self::NonFinite,
@@ -45,6 +49,7 @@ impl RejectReason {
         Self::OutOfWorkspace,
         Self::WrongDimension,
         Self::Stale,
+        Self::FutureStamped,
     ];
 
     /// Snake-case name.
@@ -59,6 +64,7 @@ impl RejectReason {
             Self::OutOfWorkspace => "out_of_workspace",
             Self::WrongDimension => "wrong_dimension",
             Self::Stale => "stale",
+            Self::FutureStamped => "future_stamped",
         }
     }
 
@@ -100,6 +106,15 @@ impl RejectReason {
 /// stream at a higher delay, which is what a constant delay is. A backlog flushed after an
 /// outage never passes: it arrives far faster than it was sent. Each acceptance is counted
 /// ([`Self::rebaselines`]); one step may raise the floor by at most [`MAX_REBASELINE`].
+///
+/// **A message stamped in the future** (its apparent delay more than [`MAX_FUTURE`] below the
+/// floor) is not learnt: a single forged or corrupted `sent_ns` would otherwise become the
+/// floor, and every genuine message after it would look late by as much (for minutes: the
+/// floor rises by at most half of `max_extra` per window). Its excess comes back below
+/// `-MAX_FUTURE` ([`is_future_stamped`]). A sender whose clock stepped forward (or ours
+/// back) sends nothing but such messages: once they have kept coming at the sender's pace
+/// for the settle time (the window without [`Self::rebaselining_after`]), their fastest
+/// delivery becomes the floor, counted as a re-baseline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StalenessFilter {
     max_extra_ns: i128,
@@ -109,11 +124,32 @@ pub struct StalenessFilter {
     previous_min: i128,
     settle_ns: Option<i128>,
     run: Option<ElevatedRun>,
+    ahead: Option<ElevatedRun>,
     rebaselines: u64,
 }
 
 /// The most one re-baseline may raise the floor.
 pub const MAX_REBASELINE: Duration = Duration::from_secs(1);
+
+/// A message whose apparent delay is this much below the staleness floor was stamped in the
+/// future (see [`StalenessFilter`]). A delay that falls, however fast, falls by less: no link
+/// the stations run on is slower than [`MAX_REBASELINE`].
+pub const MAX_FUTURE: Duration = Duration::from_secs(1);
+
+const MAX_FUTURE_NS: i128 = MAX_FUTURE.as_nanos() as i128;
+
+/// Whether a delivery excess from [`StalenessFilter::excess_ns`] is that of a message stamped
+/// in the future (below `-MAX_FUTURE`).
+#[must_use]
+pub const fn is_future_stamped(excess_ns: i128) -> bool {
+    excess_ns < -MAX_FUTURE_NS
+}
+
+/// Whether a run sent over `sent_span` and received over `received_span` came at the
+/// sender's pace (within 0.8..1.25).
+const fn steady(sent_span: i128, received_span: i128) -> bool {
+    sent_span * 5 >= received_span * 4 && sent_span * 4 <= received_span * 5
+}
 
 /// Consecutive stale messages, candidates for a new floor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -135,6 +171,7 @@ impl StalenessFilter {
             previous_min: i128::MAX,
             settle_ns: None,
             run: None,
+            ahead: None,
             rebaselines: 0,
         }
     }
@@ -153,9 +190,11 @@ impl StalenessFilter {
     }
 
     /// Whether a message sent at `sent_ns` (sender's clock) and received at `received_ns`
-    /// (ours, same epoch) is fresh. Every message, fresh or not, updates the estimate.
+    /// (ours, same epoch) is fresh: neither stale nor stamped in the future. Every message
+    /// updates the estimate but one stamped in the future.
     pub fn is_fresh(&mut self, received_ns: u64, sent_ns: u64) -> bool {
-        self.excess_ns(received_ns, sent_ns) <= self.max_extra_ns
+        let excess = self.excess_ns(received_ns, sent_ns);
+        excess <= self.max_extra_ns && !is_future_stamped(excess)
     }
 
     /// How much longer than the fastest recent delivery a message sent at `sent_ns` and
@@ -182,6 +221,11 @@ impl StalenessFilter {
                 self.window_start = Some(now);
             }
         }
+        let floor = self.current_min.min(self.previous_min);
+        if floor != i128::MAX && apparent < floor - MAX_FUTURE_NS {
+            return self.ahead_of(now, sent, apparent, floor);
+        }
+        self.ahead = None;
         self.current_min = self.current_min.min(apparent);
         let floor = self.current_min.min(self.previous_min);
         let excess = apparent - floor;
@@ -203,9 +247,8 @@ impl StalenessFilter {
             return excess;
         }
         let sent_span = sent - run.first_sent;
-        let steady = sent_span * 5 >= received_span * 4 && sent_span * 4 <= received_span * 5;
         let rise = run.min_apparent - floor;
-        if steady && rise <= MAX_REBASELINE.as_nanos() as i128 {
+        if steady(sent_span, received_span) && rise <= MAX_REBASELINE.as_nanos() as i128 {
             let new_floor = run.min_apparent;
             self.current_min = new_floor;
             self.previous_min = new_floor;
@@ -223,6 +266,39 @@ impl StalenessFilter {
             excess
         }
     }
+
+    /// A message stamped more than [`MAX_FUTURE`] ahead of the floor: not learnt, unless such
+    /// messages have kept coming at the sender's pace for the settle time (a clock step).
+    fn ahead_of(&mut self, now: i128, sent: i128, apparent: i128, floor: i128) -> i128 {
+        let settle = self.settle_ns.unwrap_or(self.window_ns);
+        let run = self.ahead.get_or_insert(ElevatedRun {
+            first_received: now,
+            first_sent: sent,
+            min_apparent: apparent,
+        });
+        run.min_apparent = run.min_apparent.min(apparent);
+        let received_span = now - run.first_received;
+        if received_span < settle {
+            return apparent - floor;
+        }
+        if steady(sent - run.first_sent, received_span) {
+            let new_floor = run.min_apparent;
+            self.current_min = new_floor;
+            self.previous_min = new_floor;
+            self.window_start = Some(now);
+            self.run = None;
+            self.ahead = None;
+            self.rebaselines += 1;
+            apparent - new_floor
+        } else {
+            self.ahead = Some(ElevatedRun {
+                first_received: now,
+                first_sent: sent,
+                min_apparent: apparent,
+            });
+            apparent - floor
+        }
+    }
 }
 
 /// A setpoint that took this much longer on the way than the fastest recent ones is stale
@@ -235,7 +311,8 @@ pub const DELAY_STEP_SETTLE: Duration = Duration::from_millis(150);
 
 /// The slave station's gate for decoded setpoints: one outside the slave's reachable workspace
 /// is `OutOfWorkspace`, one queued behind an outage (more than
-/// [`SETPOINT_MAX_EXTRA_DELAY`] beyond the fastest recent delivery) is `Stale`. Used by the
+/// [`SETPOINT_MAX_EXTRA_DELAY`] beyond the fastest recent delivery) is `Stale`, one stamped
+/// more than [`MAX_FUTURE`] ahead of the recent ones is `FutureStamped`. Used by the
 /// station's input, and by the property test and the fuzz target of its receive path.
 #[derive(Debug, Clone)]
 pub struct SetpointGate {
@@ -265,6 +342,9 @@ impl SetpointGate {
             return Err(RejectReason::OutOfWorkspace);
         }
         let excess_ns = self.staleness.excess_ns(received_unix_ns, sp.sent_ns);
+        if is_future_stamped(excess_ns) {
+            return Err(RejectReason::FutureStamped);
+        }
         if excess_ns > SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128 {
             return Err(RejectReason::Stale);
         }
@@ -351,6 +431,43 @@ mod tests {
         };
         assert_eq!(feed(&mut f, 2_000, 22_000, ramp), 0);
         assert_eq!(f.rebaselines(), 0);
+    }
+
+    #[test]
+    fn a_future_stamp_is_not_learnt_and_a_clock_step_is() {
+        let mut f = slave_filter();
+        assert_eq!(feed(&mut f, 0, 5_000, |_| 1.0), 0);
+        // One message stamped 10 s (and one u64::MAX / 2 ns) ahead: rejected, not learnt.
+        let recv = T0 + 5_000 * 1_000_000 + 1_000_000;
+        let sent = T0 + 3_000_000_000 + 5_000 * 1_000_000;
+        for ahead in [10_000_000_000u64, u64::MAX / 2] {
+            let e = f.excess_ns(recv, sent.saturating_add(ahead));
+            assert!(is_future_stamped(e), "{ahead}: excess {e}");
+            assert!(!f.is_fresh(recv, sent.saturating_add(ahead)));
+        }
+        // The genuine stream carries on: none stale.
+        assert_eq!(feed(&mut f, 5_001, 8_000, |_| 1.0), 0);
+        assert_eq!(f.rebaselines(), 0);
+        // Forged stamps interleaved with the genuine stream (every 10th message) never pass.
+        let mut passed = 0;
+        for t in 8_000..10_000u64 {
+            let recv = T0 + t * 1_000_000 + 1_000_000;
+            let sent = T0 + 3_000_000_000 + t * 1_000_000;
+            assert!(f.is_fresh(recv, sent), "t {t}");
+            if t % 10 == 0 && f.is_fresh(recv, sent + 10_000_000_000) {
+                passed += 1;
+            }
+        }
+        assert_eq!((passed, f.rebaselines()), (0, 0));
+        // The sender's clock steps 5 s forward: after the settle time, the new normal.
+        let stepped = (10_000..12_000u64)
+            .filter(|&t| {
+                let recv = T0 + t * 1_000_000 + 1_000_000;
+                !f.is_fresh(recv, T0 + 8_000_000_000 + t * 1_000_000)
+            })
+            .count();
+        assert!((140..=160).contains(&stepped), "{stepped} rejected");
+        assert_eq!(f.rebaselines(), 1);
     }
 
     #[test]

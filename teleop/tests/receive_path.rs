@@ -677,15 +677,14 @@ fn a_setpoint_velocity_beyond_the_rate_limits_is_not_commanded() {
     }
 }
 
-/// Known issue, not fixed here (see issue 10, "timestamps plausible"): one reachable
-/// setpoint stamped in the future, from any peer that may put setpoints, locks the real
-/// master out. Its apparent delay becomes the staleness filter's floor, which may rise by
-/// only 25 ms per 1 s window and re-baseline by at most 1 s, so every genuine setpoint after
-/// it is `stale` (for about 400 s after a stamp 10 s ahead; for good after `u64::MAX`); with
-/// `seq = u64::MAX` the playout buffer also drops every later sequence number as reordered.
-/// Nothing moves (the slave HOLDs), but it never re-engages. Run with `--ignored` to see it.
+/// Regression (found by the fuzz targets, issue 10 "timestamps plausible"): one reachable
+/// setpoint stamped in the future, from any peer that may put setpoints, locked the real
+/// master out. Its apparent delay became the staleness filter's floor, which may rise by only
+/// 25 ms per 1 s window and re-baseline by at most 1 s, so every genuine setpoint after it was
+/// `stale` (for about 400 s after a stamp 10 s ahead; for good after `u64::MAX / 2`). Now it
+/// is rejected as `future_stamped` and not learnt; a forged `seq = u64::MAX` at a plausible
+/// time costs the playout buffer one setpoint (the next one is taken for a restarted sender).
 #[test]
-#[ignore = "known: a future-stamped setpoint locks the master out (issue 10)"]
 fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
     for (seq, ahead_ns) in [(7, 10_000_000_000u64), (u64::MAX, 0), (7, u64::MAX / 2)] {
         let mut rig = Rig::new();
@@ -710,6 +709,11 @@ fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
         );
         rig.receive(&setpoint_bytes(&forged)).unwrap();
         rig.step().unwrap();
+        assert_eq!(
+            rig.rejected[RejectReason::FutureStamped.index()],
+            u64::from(ahead_ns > 0),
+            "seq {seq}, {ahead_ns} ns ahead"
+        );
         // The real master carries on for 5 s.
         let before = rig.enabled_ticks;
         for k in 1501..6500 {
