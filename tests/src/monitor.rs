@@ -294,9 +294,14 @@ impl Monitor {
             macro_rules! keep {
                 ($key:expr, $ty:ty, $log:expr) => {{
                     let log = Arc::clone(&$log);
+                    // Declared the way the stations declare theirs (a wildcard first chunk,
+                    // `keys::subscription`), so that the declaration never leans on a
+                    // key-expression id of an earlier session with the same peer: once, after
+                    // the master's session was re-opened (SIGSTOP/SIGCONT), a monitor with the
+                    // exact key heard no further setpoint while the slave's did.
                     subs.push(
                         session
-                            .declare_subscriber($key)
+                            .declare_subscriber(keys::subscription(&$key))
                             .callback(move |s| {
                                 if let Ok(m) = decode_as::<$ty>(&s.payload().to_bytes()) {
                                     lock(&log).push((start.elapsed().as_secs_f64(), m));
