@@ -250,11 +250,7 @@ impl StalenessFilter {
         let rise = run.min_apparent - floor;
         if steady(sent_span, received_span) && rise <= MAX_REBASELINE.as_nanos() as i128 {
             let new_floor = run.min_apparent;
-            self.current_min = new_floor;
-            self.previous_min = new_floor;
-            self.window_start = Some(now);
-            self.run = None;
-            self.rebaselines += 1;
+            self.rebaseline(new_floor, now);
             apparent - new_floor
         } else {
             // Not (yet) a steady stream, e.g. a backlog still flushing: look again from here.
@@ -265,6 +261,16 @@ impl StalenessFilter {
             });
             excess
         }
+    }
+
+    /// Takes `floor` as the new floor from `now` on (a new window, no run pending), counted.
+    fn rebaseline(&mut self, floor: i128, now: i128) {
+        self.current_min = floor;
+        self.previous_min = floor;
+        self.window_start = Some(now);
+        self.run = None;
+        self.ahead = None;
+        self.rebaselines += 1;
     }
 
     /// A message stamped more than [`MAX_FUTURE`] ahead of the floor: not learnt, unless such
@@ -283,12 +289,7 @@ impl StalenessFilter {
         }
         if steady(sent - run.first_sent, received_span) {
             let new_floor = run.min_apparent;
-            self.current_min = new_floor;
-            self.previous_min = new_floor;
-            self.window_start = Some(now);
-            self.run = None;
-            self.ahead = None;
-            self.rebaselines += 1;
+            self.rebaseline(new_floor, now);
             apparent - new_floor
         } else {
             self.ahead = Some(ElevatedRun {
