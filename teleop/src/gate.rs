@@ -159,6 +159,17 @@ struct ElevatedRun {
     min_apparent: i128,
 }
 
+impl ElevatedRun {
+    /// A run whose first message, sent at `sent`, arrived at `now` after `apparent`.
+    const fn starting(now: i128, sent: i128, apparent: i128) -> Self {
+        Self {
+            first_received: now,
+            first_sent: sent,
+            min_apparent: apparent,
+        }
+    }
+}
+
 impl StalenessFilter {
     /// A filter allowing `max_extra` above the fastest delivery, re-learning every `window`.
     #[must_use]
@@ -236,11 +247,9 @@ impl StalenessFilter {
             self.run = None;
             return excess;
         }
-        let run = self.run.get_or_insert(ElevatedRun {
-            first_received: now,
-            first_sent: sent,
-            min_apparent: apparent,
-        });
+        let run = self
+            .run
+            .get_or_insert(ElevatedRun::starting(now, sent, apparent));
         run.min_apparent = run.min_apparent.min(apparent);
         let received_span = now - run.first_received;
         if received_span < settle {
@@ -254,11 +263,7 @@ impl StalenessFilter {
             apparent - new_floor
         } else {
             // Not (yet) a steady stream, e.g. a backlog still flushing: look again from here.
-            self.run = Some(ElevatedRun {
-                first_received: now,
-                first_sent: sent,
-                min_apparent: apparent,
-            });
+            self.run = Some(ElevatedRun::starting(now, sent, apparent));
             excess
         }
     }
@@ -277,11 +282,9 @@ impl StalenessFilter {
     /// messages have kept coming at the sender's pace for the settle time (a clock step).
     fn ahead_of(&mut self, now: i128, sent: i128, apparent: i128, floor: i128) -> i128 {
         let settle = self.settle_ns.unwrap_or(self.window_ns);
-        let run = self.ahead.get_or_insert(ElevatedRun {
-            first_received: now,
-            first_sent: sent,
-            min_apparent: apparent,
-        });
+        let run = self
+            .ahead
+            .get_or_insert(ElevatedRun::starting(now, sent, apparent));
         run.min_apparent = run.min_apparent.min(apparent);
         let received_span = now - run.first_received;
         if received_span < settle {
@@ -292,11 +295,7 @@ impl StalenessFilter {
             self.rebaseline(new_floor, now);
             apparent - new_floor
         } else {
-            self.ahead = Some(ElevatedRun {
-                first_received: now,
-                first_sent: sent,
-                min_apparent: apparent,
-            });
+            self.ahead = Some(ElevatedRun::starting(now, sent, apparent));
             apparent - floor
         }
     }
