@@ -872,8 +872,8 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
     };
     let slave_started = std::time::Instant::now();
     // The slave, and how the master reaches it.
-    let (mut slave, master_net) = match &router {
-        _ if variant == Variant::Secure => {
+    let (mut slave, master_net) = match (variant, &router) {
+        (Variant::Secure, _) => {
             let profile = SecureProfile::new(dir, "stations")?;
             let cfg = write_file(dir, "slave.toml", &slave_toml)?;
             let mut args = profile.args(Role::Slave);
@@ -894,7 +894,7 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
             master_net.push("--require-secure".to_owned());
             (slave, master_net)
         }
-        Some((_, port)) => {
+        (_, Some((_, port))) => {
             let cfg = write_file(dir, "slave.toml", &slave_toml)?;
             let mut args = vec![
                 "--mode".to_owned(),
@@ -918,7 +918,7 @@ fn station_phase(a: &RunArgs, dir: &Path, variant: Variant) -> Result<StationDat
             ];
             (slave, master_net)
         }
-        None => {
+        (_, None) => {
             let port = free_port()?;
             let slave = start_slave(dir, port, slave_s, &slave_toml, &strs(&slave_extra))?;
             let master_net = vec!["--connect".to_owned(), format!("tcp/127.0.0.1:{port}")];
