@@ -128,18 +128,18 @@ async fn run<const N: usize>(
     let duration = cli.station.duration;
     let samples = sample_capacity(cli.latency_samples.is_some(), duration, config.rate_hz);
     let round_trips = Arc::new(RoundTrips::new(samples));
-    let slave = step::slave_states(&mut st, channels, &round_trips).await?;
-    let commands = st.operator_commands(true).await?;
-    // One setpoint per period: the spin window's clock (the device's publisher too).
-    let period_ns = 1_000_000_000 / u64::from(config.rate_hz);
-    let options = config.publisher.options(period_ns, &config.rt.cpus);
-    let core = step::core(&mut st, &config, robot, seed, operator, options.clone()).await?;
     let peer = st
         .watch_peer(
             "slave lost: its liveliness token is gone",
             Some("slave alive"),
         )
         .await?;
+    let slave = step::slave_states(&mut st, channels, &round_trips, &peer).await?;
+    let commands = st.operator_commands(true).await?;
+    // One setpoint per period: the spin window's clock (the device's publisher too).
+    let period_ns = 1_000_000_000 / u64::from(config.rate_hz);
+    let options = config.publisher.options(period_ns, &config.rt.cpus);
+    let core = step::core(&mut st, &config, robot, seed, operator, options.clone()).await?;
     let (setpoints, handovers) = step::setpoints(&mut st, channels, &round_trips, options).await?;
     let every = config.record_decimation;
     let rec = st.feeder("master-rec", channels, every, step::record)?;

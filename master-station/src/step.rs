@@ -7,7 +7,7 @@
 //! Everything it touches is preallocated by the skeleton or by [`MasterCore`].
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -27,8 +27,8 @@ use station_runtime::recorder::{
 use station_runtime::records::{self, Field, Fields};
 use station_runtime::rt::{PhaseShift, Tick};
 use station_runtime::skeleton::{
-    Accepted, Beat, CommonChannels, ControlStep, Input, InputSpec, Outlet, OutputSpec, Station,
-    StepIo,
+    Accepted, Beat, CommonChannels, ControlStep, Input, InputSpec, Outlet, OutputSpec, PeerWatch,
+    Station, StepIo,
 };
 use station_runtime::station::RxCounters;
 use teleop::device::{MasterDevice, SimMasterDevice};
@@ -36,6 +36,7 @@ use teleop::gate::StalenessFilter;
 use teleop::link::{LinkHealthSnapshot, LinkRule};
 use teleop::machine::{Transition, TransitionReason};
 use teleop::master::{MasterCore, MasterInput, MasterStep};
+use teleop::session::{Admitted, OnPeerLost, PeerPresence, SessionEvent, SessionGate};
 
 use crate::config::MasterConfig;
 
@@ -49,6 +50,13 @@ pub struct MasterFlags {
     pub me_stale: AtomicBool,
     /// The current (or last) fault came from the slave reporting FAULT.
     pub peer_fault: AtomicBool,
+    /// The current (or last) fault is the slave following another master's session.
+    pub refused: AtomicBool,
+    /// The newest session event, for the heartbeat task's log: 0 none, 1 acknowledged,
+    /// 2 renewed, 3 refused, 4 cleared; with the session it names.
+    pub session_event: AtomicU64,
+    /// The session the newest event names.
+    pub session_event_id: AtomicU64,
 }
 
 impl Default for MasterFlags {
@@ -56,6 +64,9 @@ impl Default for MasterFlags {
         Self {
             me_stale: AtomicBool::new(true),
             peer_fault: AtomicBool::new(false),
+            refused: AtomicBool::new(false),
+            session_event: AtomicU64::new(0),
+            session_event_id: AtomicU64::new(0),
         }
     }
 }
@@ -127,8 +138,21 @@ impl<const N: usize> ControlStep for MasterControl<N> {
         self.io.output.send(out.setpoint);
         let flags = &self.flags;
         flags.me_stale.store(out.slave_me_stale, Ordering::Relaxed);
-        let peer_fault = self.core.machine().last_fault() == Some(TransitionReason::PeerFault);
+        let last_fault = self.core.machine().last_fault();
+        let peer_fault = last_fault == Some(TransitionReason::PeerFault);
         flags.peer_fault.store(peer_fault, Ordering::Relaxed);
+        let refused = last_fault == Some(TransitionReason::SessionRefused);
+        flags.refused.store(refused, Ordering::Relaxed);
+        if let Some(ev) = out.session_event {
+            let (code, id) = match ev {
+                SessionEvent::Acknowledged(id) => (1, id),
+                SessionEvent::Renewed { new, .. } => (2, new),
+                SessionEvent::Refused { by } => (3, by),
+                SessionEvent::Cleared => (4, self.core.session().id()),
+            };
+            flags.session_event_id.store(id, Ordering::Relaxed);
+            flags.session_event.store(code, Ordering::Release);
+        }
         let rec = |t_s, lateness_us| {
             RecEvent::Tick(MasterTick {
                 t_s,
@@ -199,9 +223,30 @@ impl Beat for MasterBeat {
             self.reported_no_slave = true;
         }
         // The master's own faults are non-finite data (state or controller output).
+        match self.flags.session_event.swap(0, Ordering::Acquire) {
+            0 => {}
+            code => {
+                let id = self.flags.session_event_id.load(Ordering::Relaxed);
+                match code {
+                    1 => tracing::info!("the slave follows this master's session {id:x}"),
+                    2 => tracing::warn!(
+                        "the slave let this master's session go (it saw the master lost): \
+                         sending as session {id:x}"
+                    ),
+                    3 => tracing::error!(
+                        "refused: the slave follows another master's session {id:x} (two \
+                         masters on one rig); FAULT session_refused, latched until a reset \
+                         once the slave follows this master"
+                    ),
+                    _ => tracing::info!("no longer refused: the slave follows session {id:x}"),
+                }
+            }
+        }
         let fault = (state == TeleopState::Fault).then(|| {
             if self.flags.peer_fault.load(Ordering::Relaxed) {
                 FaultReason::PeerFault
+            } else if self.flags.refused.load(Ordering::Relaxed) {
+                FaultReason::SessionRefused
             } else {
                 FaultReason::NonFinite
             }
@@ -231,14 +276,18 @@ impl Beat for MasterBeat {
     }
 }
 
-/// The slave states: the delivery excess measured for the link rule (nothing is rejected: a
-/// slave state commands nothing), the acknowledged setpoint's round trip, the records.
+/// The slave states: of the followed slave session only, numbered after the last one (a
+/// replayed state, or a second slave's, is rejected by reason); the delivery excess measured
+/// for the link rule; the acknowledged setpoint's round trip; the records.
 pub async fn slave_states(
     st: &mut Station,
     channels: Option<MasterChannels>,
     round_trips: &Arc<RoundTrips>,
+    peer: &PeerWatch,
 ) -> Result<Input<SlaveState>> {
     let mut delivery = StalenessFilter::new(Duration::from_secs(1), Duration::from_secs(10));
+    let mut sessions = SessionGate::on_peer_lost(OnPeerLost::Suspend);
+    let presence = peer.clone();
     let acks = Arc::clone(round_trips);
     let spec = InputSpec {
         key: keys::slave_state(st.rig()),
@@ -250,6 +299,23 @@ pub async fn slave_states(
     };
     let input = st
         .input(spec, move |s, at, _| {
+            // A slave state commands nothing: it binds without waiting for the slave's token,
+            // and a token that went away only suspends the slave's session (a slave cut off
+            // for longer than its lease comes back with it; a restarted one binds at once).
+            let peer = PeerPresence {
+                alive: true,
+                ..presence.presence()
+            };
+            match sessions.admit(s.session, s.seq, at.mono_ns, peer)? {
+                Admitted::Bound { previous: Some(p) } => tracing::warn!(
+                    "following slave session {:x}: session {p:x} fell silent",
+                    s.session
+                ),
+                Admitted::Bound { previous: None } => {
+                    tracing::info!("following slave session {:x}", s.session);
+                }
+                Admitted::Same => {}
+            }
             let excess = delivery.excess_ns(at.unix_ns, s.sent_ns);
             acks.acked(s.last_applied_setpoint_seq, at.unix_ns);
             Ok(Accepted::with_excess(excess))

@@ -8,15 +8,15 @@ use serde::Deserialize;
 use crate::joints::RawJointVec;
 use crate::spd::RawSpd2;
 use crate::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
-    LinkTraffic, OperatorCommand, Setpoint, SlaveState, Spd2, TeleopState,
+    Command, DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec,
+    LinkHealth, LinkTraffic, Setpoint, SlaveState, Spd2, TeleopState,
 };
 
 /// The protocol version this crate writes and the only one it accepts.
 ///
 /// Bump it for any change of the wire format other than appending an enum
 /// variant or a message kind (see the crate docs).
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 
 /// Length of the fixed header: `[version: u8][kind: u8]`.
 pub const HEADER_LEN: usize = 2;
@@ -44,7 +44,7 @@ pub enum MessageKind {
     SlaveState = 2,
     /// [`Heartbeat`], both ways.
     Heartbeat = 3,
-    /// [`OperatorCommand`], operator -> master.
+    /// [`Command`] (an [`OperatorCommand`](crate::OperatorCommand), numbered), operator -> master.
     OperatorCommand = 4,
     /// [`DeviceJointState`], device -> master, robot driver -> slave.
     DeviceJointState = 5,
@@ -140,7 +140,7 @@ pub enum Message {
     /// Heartbeat, both ways.
     Heartbeat(Heartbeat),
     /// Operator command.
-    OperatorCommand(OperatorCommand),
+    OperatorCommand(Command),
     /// Joint state from an external hardware driver (master device or slave
     /// robot).
     DeviceJointState(DeviceJointState),
@@ -158,8 +158,9 @@ impl Message {
     /// The kind of this message.
     ///
     /// ```
-    /// use protocol::{Message, MessageKind, OperatorCommand};
-    /// assert_eq!(Message::from(OperatorCommand::Engage).kind(), MessageKind::OperatorCommand);
+    /// use protocol::{Command, Message, MessageKind, OperatorCommand};
+    /// let c = Command::new(1, 1, 0, OperatorCommand::Engage);
+    /// assert_eq!(Message::from(c).kind(), MessageKind::OperatorCommand);
     /// ```
     #[must_use]
     pub const fn kind(&self) -> MessageKind {
@@ -176,14 +177,15 @@ impl Message {
         }
     }
 
-    /// The sender's sequence number; `None` for an [`OperatorCommand`]
-    /// (which carries none).
+    /// The sender's sequence number (every kind carries one; the `Option` is kept for
+    /// kinds to come).
     ///
     /// ```
-    /// use protocol::{Message, OperatorCommand, Setpoint};
+    /// use protocol::{Command, Message, OperatorCommand, Setpoint};
     /// let sp = Setpoint { seq: 9, ..Setpoint::default() };
     /// assert_eq!(Message::from(sp).seq(), Some(9));
-    /// assert_eq!(Message::from(OperatorCommand::Engage).seq(), None);
+    /// let c = Command::new(1, 3, 0, OperatorCommand::Engage);
+    /// assert_eq!(Message::from(c).seq(), Some(3));
     /// ```
     #[must_use]
     pub const fn seq(&self) -> Option<u64> {
@@ -191,7 +193,7 @@ impl Message {
             Self::Setpoint(m) => Some(m.seq),
             Self::SlaveState(m) => Some(m.seq),
             Self::Heartbeat(m) => Some(m.seq),
-            Self::OperatorCommand(_) => None,
+            Self::OperatorCommand(m) => Some(m.seq),
             Self::DeviceJointState(m) => Some(m.seq),
             Self::DeviceTorque(m) => Some(m.seq),
             Self::LinkHealth(m) => Some(m.seq),
@@ -200,8 +202,7 @@ impl Message {
         }
     }
 
-    /// The send time, ns since the UNIX epoch; `None` for an
-    /// [`OperatorCommand`].
+    /// The send time, ns since the UNIX epoch (every kind carries one).
     ///
     /// ```
     /// use protocol::{Message, Setpoint};
@@ -214,7 +215,7 @@ impl Message {
             Self::Setpoint(m) => Some(m.sent_ns),
             Self::SlaveState(m) => Some(m.sent_ns),
             Self::Heartbeat(m) => Some(m.sent_ns),
-            Self::OperatorCommand(_) => None,
+            Self::OperatorCommand(m) => Some(m.sent_ns),
             Self::DeviceJointState(m) => Some(m.sent_ns),
             Self::DeviceTorque(m) => Some(m.sent_ns),
             Self::LinkHealth(m) => Some(m.sent_ns),
@@ -239,39 +240,42 @@ pub trait Payload: Sized + Into<Message> + sealed::Sealed {
     /// Unwraps a [`Message`] of this kind; `None` for another kind.
     ///
     /// ```
-    /// use protocol::{Message, OperatorCommand, Payload, Setpoint};
-    /// let m = Message::from(OperatorCommand::Engage);
-    /// assert_eq!(OperatorCommand::from_message(m), Some(OperatorCommand::Engage));
-    /// assert_eq!(Setpoint::from_message(m), None);
+    /// use protocol::{Command, Message, OperatorCommand, Payload, Setpoint};
+    /// let c = Command::new(1, 1, 0, OperatorCommand::Engage);
+    /// assert_eq!(Command::from_message(Message::from(c)), Some(c));
+    /// assert_eq!(Setpoint::from_message(Message::from(c)), None);
     /// ```
     fn from_message(message: Message) -> Option<Self>;
 }
 
 macro_rules! payload {
     ($($ty:ident),+) => {$(
+        payload!($ty => $ty);
+    )+};
+    ($ty:ident => $variant:ident) => {
         impl sealed::Sealed for $ty {}
         impl Payload for $ty {
-            const KIND: MessageKind = MessageKind::$ty;
+            const KIND: MessageKind = MessageKind::$variant;
             fn from_message(message: Message) -> Option<Self> {
                 match message {
-                    Message::$ty(m) => Some(m),
+                    Message::$variant(m) => Some(m),
                     _ => None,
                 }
             }
         }
         impl From<$ty> for Message {
             fn from(m: $ty) -> Message {
-                Message::$ty(m)
+                Message::$variant(m)
             }
         }
-    )+};
+    };
 }
 
+payload!(Command => OperatorCommand);
 payload!(
     Setpoint,
     SlaveState,
     Heartbeat,
-    OperatorCommand,
     DeviceJointState,
     DeviceTorque,
     LinkHealth,
@@ -418,9 +422,9 @@ pub enum DecodeError {
 /// would reject.
 ///
 /// ```
-/// use protocol::{decode, encode, Message, OperatorCommand, MAX_MESSAGE_LEN};
+/// use protocol::{decode, encode, Command, Message, OperatorCommand, MAX_MESSAGE_LEN};
 /// let mut buf = [0u8; MAX_MESSAGE_LEN];
-/// let msg = Message::from(OperatorCommand::ClutchPress);
+/// let msg = Message::from(Command::new(9, 2, 0, OperatorCommand::ClutchPress));
 /// let n = encode(&msg, &mut buf).expect("fits");
 /// assert_eq!(decode(&buf[..n]), Ok(msg));
 /// ```
@@ -462,9 +466,10 @@ pub fn encode(message: &Message, buf: &mut [u8]) -> Result<usize, EncodeError> {
 /// Encodes `message` into a new `Vec` (convenience for non-real-time code).
 ///
 /// ```
-/// use protocol::{encode_to_vec, Message, OperatorCommand, PROTOCOL_VERSION};
-/// let bytes = encode_to_vec(&Message::from(OperatorCommand::Engage)).expect("valid");
-/// assert_eq!(bytes, [PROTOCOL_VERSION, 4, 0]);
+/// use protocol::{encode_to_vec, Command, Message, OperatorCommand, PROTOCOL_VERSION};
+/// let c = Command::new(5, 1, 2, OperatorCommand::Engage);
+/// let bytes = encode_to_vec(&Message::from(c)).expect("valid");
+/// assert_eq!(bytes, [PROTOCOL_VERSION, 4, 5, 1, 2, 0]);
 /// ```
 pub fn encode_to_vec(message: &Message) -> Result<Vec<u8>, EncodeError> {
     let mut buf = [0u8; MAX_MESSAGE_LEN];
@@ -529,9 +534,10 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
 /// message of another kind gives [`DecodeError::UnexpectedKind`].
 ///
 /// ```
-/// use protocol::{decode_as, encode_to_vec, DecodeError, Message, MessageKind, OperatorCommand, Setpoint};
-/// let bytes = encode_to_vec(&Message::from(OperatorCommand::Engage)).expect("valid");
-/// assert_eq!(decode_as::<OperatorCommand>(&bytes), Ok(OperatorCommand::Engage));
+/// use protocol::{decode_as, encode_to_vec, Command, DecodeError, Message, MessageKind, OperatorCommand, Setpoint};
+/// let c = Command::new(1, 1, 0, OperatorCommand::Engage);
+/// let bytes = encode_to_vec(&Message::from(c)).expect("valid");
+/// assert_eq!(decode_as::<Command>(&bytes), Ok(c));
 /// assert_eq!(
 ///     decode_as::<Setpoint>(&bytes),
 ///     Err(DecodeError::UnexpectedKind {
@@ -672,6 +678,8 @@ struct RawSlaveState {
     state: TeleopState,
     last_applied_setpoint_seq: u64,
     fault: Option<FaultReason>,
+    session: u64,
+    master_session: u64,
 }
 
 impl RawSlaveState {
@@ -696,6 +704,8 @@ impl RawSlaveState {
             state: self.state,
             last_applied_setpoint_seq: self.last_applied_setpoint_seq,
             fault: self.fault,
+            session: self.session,
+            master_session: self.master_session,
         })
     }
 }

@@ -18,6 +18,7 @@
 //!     engaged: true,
 //!     clutch: false,
 //!     master_state: TeleopState::Enabled,
+//!     session: 0x5eed,
 //! };
 //! let mut buf = [0u8; MAX_MESSAGE_LEN];
 //! let n = encode(&Message::Setpoint(sp), &mut buf).expect("finite setpoint");
@@ -30,7 +31,7 @@
 //!
 //! | bytes | content |
 //! |-------|---------|
-//! | 0     | protocol version, [`PROTOCOL_VERSION`] (currently 1) |
+//! | 0     | protocol version, [`PROTOCOL_VERSION`] (currently 2) |
 //! | 1     | message kind tag, [`MessageKind`] |
 //! | 2..   | body, exactly one value of the kind's type, nothing after it |
 //!
@@ -40,7 +41,7 @@
 //! | 1   | [`MessageKind::Setpoint`] | [`Setpoint`] | master -> slave |
 //! | 2   | [`MessageKind::SlaveState`] | [`SlaveState`] | slave -> master |
 //! | 3   | [`MessageKind::Heartbeat`] | [`Heartbeat`] | both ways |
-//! | 4   | [`MessageKind::OperatorCommand`] | [`OperatorCommand`] | operator -> master |
+//! | 4   | [`MessageKind::OperatorCommand`] | [`Command`] (an [`OperatorCommand`], numbered) | operator -> master (and slave) |
 //! | 5   | [`MessageKind::DeviceJointState`] | [`DeviceJointState`] | device -> master, robot driver -> slave |
 //! | 6   | [`MessageKind::DeviceTorque`] | [`DeviceTorque`] | master -> device |
 //! | 7   | [`MessageKind::LinkHealth`] | [`LinkHealth`] | both ways (each station its own) |
@@ -48,7 +49,7 @@
 //! | 9   | [`MessageKind::LinkTraffic`] | [`LinkTraffic`] | both ways (each station its own) |
 //!
 //! The body lists the struct's fields in declaration order, with no field
-//! names or padding (version 1 uses the postcard format, but no call site
+//! names or padding (versions 1 and 2 use the postcard format, but no call site
 //! depends on that):
 //!
 //! | field type | encoding |
@@ -88,6 +89,12 @@
 //! - A failing golden vector in `tests/wire_format.rs` means such a
 //!   migration is genuinely required, not that the vector needs updating.
 //!
+//! Version history: **1**, the first; **2** (2026-12) adds sessions: `Setpoint::session`
+//! (the master's incarnation), `SlaveState::session` and `SlaveState::master_session` (the
+//! slave's incarnation, the master session it follows), and numbers operator commands
+//! ([`Command`]: session, seq, send time), so that a replayed or duplicated message is
+//! recognised and a command is applied once.
+//!
 //! What this crate must not do: depend on the control math, a runtime or a network library
 //! (it is the contract between processes, readable by any tool), accept a message it cannot
 //! validate, or change a byte of an existing message without a version bump.
@@ -104,7 +111,8 @@ pub use crate::codec::{
 };
 pub use crate::joints::{CapacityError, JointVec};
 pub use crate::messages::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth, LinkTraffic,
-    NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState, UnknownName,
+    Command, DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, LinkHealth,
+    LinkTraffic, NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, StationRole, TeleopState,
+    UnknownName,
 };
 pub use crate::spd::{Spd2, SpdError};

@@ -131,6 +131,8 @@ pub enum FaultReason {
     DeviceLost,
     /// Alignment did not converge within its time budget (fault).
     AlignmentTimeout,
+    /// The slave follows another master's session: this master is refused (fault).
+    SessionRefused,
 }
 
 named_enum!(FaultReason, "fault reason", {
@@ -144,6 +146,7 @@ named_enum!(FaultReason, "fault reason", {
     PeerFault => "peer_fault",
     DeviceLost => "device_lost",
     AlignmentTimeout => "alignment_timeout",
+    SessionRefused => "session_refused",
 });
 
 /// Which station sent a message.
@@ -213,6 +216,10 @@ pub struct Setpoint {
     pub clutch: bool,
     /// The master's state-machine state.
     pub master_state: TeleopState,
+    /// The master's session: an incarnation id fixed when the master starts (renewed when
+    /// the slave lets it go), never 0. The slave follows one session at a time, with strictly
+    /// increasing `seq`.
+    pub session: u64,
 }
 
 /// Slave -> master: the slave's measured state, published every
@@ -238,6 +245,10 @@ pub struct SlaveState {
     pub last_applied_setpoint_seq: u64,
     /// Why the slave is in Hold or Fault; `None` otherwise.
     pub fault: Option<FaultReason>,
+    /// The slave's session: an incarnation id fixed when the slave starts, never 0.
+    pub session: u64,
+    /// The master session the slave follows; 0 = none (it follows no master).
+    pub master_session: u64,
 }
 
 /// Both ways: a station's liveness and state, sent at a fixed rate.
@@ -279,6 +290,44 @@ pub enum OperatorCommand {
     ResetFault,
     /// Change the master's null-space law.
     SetNullSpaceLaw(NullSpaceLaw),
+}
+
+/// Operator -> master station (and the slave): one [`OperatorCommand`], numbered so that it
+/// is applied once.
+///
+/// `session` is fixed by the sender (one per operator console or `teleop-ctl` run, never 0)
+/// and `seq` increases strictly within it: a station applies a command only if its `seq` is
+/// above the last one it applied from that session.
+///
+/// ```
+/// use protocol::{Command, OperatorCommand};
+/// let c = Command::new(7, 1, 0, OperatorCommand::Engage);
+/// assert_eq!((c.session, c.seq, c.command), (7, 1, OperatorCommand::Engage));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Command {
+    /// The sender's session (one per console run), never 0.
+    pub session: u64,
+    /// Sequence number within the session (starts at 1).
+    pub seq: u64,
+    /// Send time, ns since the UNIX epoch.
+    pub sent_ns: u64,
+    /// What the operator asks for.
+    pub command: OperatorCommand,
+}
+
+impl Command {
+    /// `command`, number `seq` of `session`, sent at `sent_ns`.
+    #[must_use]
+    pub const fn new(session: u64, seq: u64, sent_ns: u64, command: OperatorCommand) -> Self {
+        Self {
+            session,
+            seq,
+            sent_ns,
+            command,
+        }
+    }
 }
 
 /// External hardware driver -> station: measured joint state of a real (or

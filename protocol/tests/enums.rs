@@ -3,8 +3,8 @@
 //! variants at the end (and here), never reorder.
 
 use protocol::{
-    FaultReason, Heartbeat, Message, MessageKind, NullSpaceLaw, OperatorCommand, StationRole,
-    TeleopState, encode_to_vec,
+    Command, FaultReason, Heartbeat, Message, MessageKind, NullSpaceLaw, OperatorCommand,
+    StationRole, TeleopState, encode_to_vec,
 };
 
 #[test]
@@ -29,6 +29,7 @@ fn fault_reason_order_and_names_are_pinned() {
             "peer_fault",
             "device_lost",
             "alignment_timeout",
+            "session_refused",
         ]
     );
 }
@@ -88,8 +89,10 @@ fn wire_index_is_declaration_order() {
         }
     }
     for (i, &mode) in NullSpaceLaw::ALL.iter().enumerate() {
-        let bytes = encode_to_vec(&OperatorCommand::SetNullSpaceLaw(mode).into()).expect("valid");
-        assert_eq!(bytes[2..], [5, u8::try_from(i).expect("small")]);
+        let c = Command::new(1, 1, 0, OperatorCommand::SetNullSpaceLaw(mode));
+        let bytes = encode_to_vec(&c.into()).expect("valid");
+        // After the session, seq and send time (one varint byte each).
+        assert_eq!(bytes[5..], [5, u8::try_from(i).expect("small")]);
     }
 }
 

@@ -4,9 +4,9 @@ mod common;
 
 use common::jv;
 use protocol::{
-    DecodeError, DeviceTorque, EncodeError, HEADER_LEN, JointCommand, JointVec, LinkHealth,
-    LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind, OperatorCommand, PROTOCOL_VERSION,
-    Setpoint, SlaveState, Spd2, StationRole, decode, decode_as, encode, encode_to_vec,
+    Command, DecodeError, DeviceTorque, EncodeError, HEADER_LEN, JointCommand, JointVec,
+    LinkHealth, LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind, PROTOCOL_VERSION, Setpoint,
+    SlaveState, Spd2, StationRole, decode, decode_as, encode, encode_to_vec,
 };
 
 /// A float with a distinctive bit pattern, to find a field in the encoding.
@@ -207,8 +207,8 @@ fn wrong_version_is_rejected_for_every_other_version_byte() {
     }
     // Even a lone wrong version byte says "version", not "truncated".
     assert!(matches!(
-        decode(&[2]),
-        Err(DecodeError::UnsupportedVersion { found: 2, .. })
+        decode(&[1]),
+        Err(DecodeError::UnsupportedVersion { found: 1, .. })
     ));
 }
 
@@ -338,39 +338,43 @@ fn huge_declared_joint_vector_length_is_truncation_not_a_hang() {
 #[test]
 fn malformed_bodies_are_rejected() {
     let cases: &[(&str, &[u8], MessageKind)] = &[
-        // OperatorCommand variant 6 does not exist.
-        ("command variant", &[1, 4, 6], MessageKind::OperatorCommand),
+        // OperatorCommand variant 6 does not exist (after session=1, seq=1, sent_ns=0).
+        (
+            "command variant",
+            &[2, 4, 1, 1, 0, 6],
+            MessageKind::OperatorCommand,
+        ),
         // NullSpaceLaw variant 3 does not exist.
         (
             "null-space mode",
-            &[1, 4, 5, 3],
+            &[2, 4, 1, 1, 0, 5, 3],
             MessageKind::OperatorCommand,
         ),
         // Heartbeat with role 2.
         (
             "station role",
-            &[1, 3, 2, 0, 0, 0, 0],
+            &[2, 3, 2, 0, 0, 0, 0],
             MessageKind::Heartbeat,
         ),
         // Heartbeat with state 5.
         (
             "teleop state",
-            &[1, 3, 0, 0, 0, 5, 0],
+            &[2, 3, 0, 0, 0, 5, 0],
             MessageKind::Heartbeat,
         ),
         // Heartbeat with Option tag 2.
-        ("option tag", &[1, 3, 0, 0, 0, 0, 2], MessageKind::Heartbeat),
+        ("option tag", &[2, 3, 0, 0, 0, 0, 2], MessageKind::Heartbeat),
         // Heartbeat with fault reason 200 (two-byte varint c8 01).
         (
             "fault reason",
-            &[1, 3, 0, 0, 0, 4, 1, 0xc8, 0x01],
+            &[2, 3, 0, 0, 0, 4, 1, 0xc8, 0x01],
             MessageKind::Heartbeat,
         ),
         // Varint seq longer than 10 bytes.
         (
             "varint overflow",
             &[
-                1, 3, 0, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01, 0, 0, 0,
+                2, 3, 0, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01, 0, 0, 0,
             ],
             MessageKind::Heartbeat,
         ),
@@ -384,8 +388,9 @@ fn malformed_bodies_are_rejected() {
     }
     // Setpoint with `engaged` = 2 (bools are 0 or 1).
     let mut bytes = bytes_of(&common::setpoint().into());
+    // `engaged` comes before `clutch`, `master_state` and the 5-byte session varint.
     let n = bytes.len();
-    bytes[n - 3] = 2;
+    bytes[n - 8] = 2;
     assert_eq!(
         decode(&bytes),
         Err(DecodeError::Malformed {
@@ -840,7 +845,7 @@ fn decode_as_checks_the_kind() {
     );
     // Errors of the bytes themselves come first.
     assert_eq!(
-        decode_as::<OperatorCommand>(&bytes[..3]),
+        decode_as::<Command>(&bytes[..3]),
         Err(DecodeError::Truncated { len: 3 })
     );
     let bytes = bytes_of(&common::joint_command().into());

@@ -5,10 +5,10 @@ mod common;
 
 use proptest::prelude::*;
 use protocol::{
-    DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat, JointCommand,
-    JointVec, LinkHealth, LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind, NullSpaceLaw,
-    OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState, decode, encode,
-    encode_to_vec,
+    Command, DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, Heartbeat,
+    JointCommand, JointVec, LinkHealth, LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind,
+    NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole, TeleopState, decode,
+    encode, encode_to_vec,
 };
 
 fn finite() -> impl Strategy<Value = f64> {
@@ -51,16 +51,20 @@ fn setpoint() -> impl Strategy<Value = Setpoint> {
         any::<bool>(),
         any::<bool>(),
         state(),
+        any::<u64>(),
     )
         .prop_map(
-            |(seq, sent_ns, position_m, velocity_mps, engaged, clutch, master_state)| Setpoint {
-                seq,
-                sent_ns,
-                position_m,
-                velocity_mps,
-                engaged,
-                clutch,
-                master_state,
+            |(seq, sent_ns, position_m, velocity_mps, engaged, clutch, master_state, session)| {
+                Setpoint {
+                    seq,
+                    sent_ns,
+                    position_m,
+                    velocity_mps,
+                    engaged,
+                    clutch,
+                    master_state,
+                    session,
+                }
             },
         )
 }
@@ -69,11 +73,13 @@ fn slave_state() -> impl Strategy<Value = SlaveState> {
     (
         (any::<u64>(), any::<u64>(), joints(), joints()),
         (pair(), spd(), state(), any::<u64>(), fault()),
+        (any::<u64>(), any::<u64>()),
     )
         .prop_map(
             |(
                 (seq, sent_ns, q_rad, qd_radps),
                 (ee_position_m, manipulability, state, last_applied_setpoint_seq, fault),
+                (session, master_session),
             )| SlaveState {
                 seq,
                 sent_ns,
@@ -84,6 +90,8 @@ fn slave_state() -> impl Strategy<Value = SlaveState> {
                 state,
                 last_applied_setpoint_seq,
                 fault,
+                session,
+                master_session,
             },
         )
 }
@@ -289,7 +297,9 @@ fn message() -> impl Strategy<Value = Message> {
         setpoint().prop_map(Message::from),
         slave_state().prop_map(Message::from),
         heartbeat().prop_map(Message::from),
-        command().prop_map(Message::from),
+        (any::<u64>(), any::<u64>(), any::<u64>(), command()).prop_map(
+            |(session, seq, sent_ns, c)| Message::from(Command::new(session, seq, sent_ns, c))
+        ),
         device_joint_state().prop_map(Message::from),
         device_torque().prop_map(Message::from),
         link_health().prop_map(Message::from),

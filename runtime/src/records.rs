@@ -170,6 +170,7 @@ pub const SETPOINT: &Fields<Setpoint> = &[
     Field::new("engaged", Boolean, |s| json!(s.engaged)),
     Field::new("clutch", Boolean, |s| json!(s.clutch)),
     Field::new("master_state", Str, |s| json!(s.master_state.as_str())),
+    Field::new("session", Integer, |s| json!(s.session)),
 ];
 
 /// A received setpoint and when it arrived (monotonic ns).
@@ -195,6 +196,7 @@ pub const ARRIVED_SETPOINT: &Fields<ArrivedSetpoint> = &[
     Field::new("master_state", Str, |a| {
         json!(a.setpoint.master_state.as_str())
     }),
+    Field::new("session", Integer, |a| json!(a.setpoint.session)),
 ];
 
 /// A slave state (`/master/slave_state_rx`, `/slave/state_tx`).
@@ -211,6 +213,8 @@ pub const SLAVE_STATE: &Fields<SlaveState> = &[
     Field::new("last_applied_setpoint_seq", Integer, |s| {
         json!(s.last_applied_setpoint_seq)
     }),
+    Field::new("session", Integer, |s| json!(s.session)),
+    Field::new("master_session", Integer, |s| json!(s.master_session)),
 ];
 
 /// A state-machine transition (`/<station>/transitions`).

@@ -31,11 +31,13 @@ use std::time::Duration;
 use protocol::TeleopState;
 use protocol::keys::{self, Rig};
 use protocol::{
-    DecodeError, FaultReason, Heartbeat, Message, OperatorCommand, Payload, StationRole, decode_as,
+    Command, DecodeError, FaultReason, Heartbeat, Message, OperatorCommand, Payload, StationRole,
+    decode_as,
 };
 use teleop::gate::RejectReason;
 use teleop::link::{HoldBook, LinkHealthSnapshot, LinkRuleStats};
 use teleop::machine::{TeleopMachine, Transition};
+use teleop::session::{CommandFilter, PeerPresence};
 use teleop::stats::Percentiles;
 use zenoh::sample::SampleKind;
 
@@ -175,10 +177,21 @@ pub struct Input<T: Copy + Send> {
 #[derive(Debug, Clone, Default)]
 pub struct PeerWatch {
     gone: Arc<AtomicBool>,
+    alive: Arc<AtomicBool>,
     lost: Arc<AtomicU64>,
 }
 
 impl PeerWatch {
+    /// Whether the peer's token is there now, and how often it went away (for a session
+    /// gate: nothing binds without a live peer).
+    #[must_use]
+    pub fn presence(&self) -> PeerPresence {
+        PeerPresence {
+            alive: self.alive.load(Ordering::Acquire),
+            lost_events: self.lost.load(Ordering::Acquire),
+        }
+    }
+
     /// Whether the peer's token is gone (lock-free, for the control thread).
     #[must_use]
     pub fn is_gone(&self) -> bool {
@@ -686,6 +699,9 @@ impl Station {
         let (tx, rx) = handover::ring::<OperatorCommand>(64)
             .map_err(StationError::with("allocating the operator-command ring"))?;
         let tx = Mutex::new(tx);
+        // Each command applied once: a replay, or the same command delivered twice, is not.
+        let filter = Mutex::new(CommandFilter::default());
+        let burst = Mutex::new(BurstLog::new(Duration::from_secs(1)));
         let key = keys::operator_command(&self.rig);
         let own = key.clone();
         let subscriber = self
@@ -695,17 +711,34 @@ impl Station {
                 if !keys::is_subscribed_key(&own, sample.key_expr().as_str()) {
                     return;
                 }
-                match decode_as::<OperatorCommand>(&sample.payload().to_bytes()) {
-                    Ok(cmd) => {
+                let verdict = decode_as::<Command>(&sample.payload().to_bytes())
+                    .map_err(|e| e.to_string())
+                    .and_then(|c| match filter.lock() {
+                        Ok(mut f) => f.admit(&c).map(|()| c).map_err(|r| r.as_str().to_owned()),
+                        Err(_) => Err("the command filter is poisoned".to_owned()),
+                    });
+                match verdict {
+                    Ok(c) => {
                         if log {
-                            tracing::info!("operator command: {cmd:?}");
+                            tracing::info!(
+                                "operator command: {:?} (console session {:x}, #{})",
+                                c.command,
+                                c.session,
+                                c.seq
+                            );
                         }
                         if let Ok(mut tx) = tx.lock() {
-                            tx.push(cmd);
+                            tx.push(c.command);
                         }
                     }
-                    Err(e) if log => tracing::warn!("rejected an operator command: {e}"),
-                    Err(_) => {}
+                    Err(why) => {
+                        if let Some(n) = burst.lock().ok().and_then(|mut b| b.hit()) {
+                            tracing::warn!(
+                                "rejected {n} operator command(s) in the last burst (latest: \
+                                 {why})"
+                            );
+                        }
+                    }
                 }
             })
             .await
@@ -730,6 +763,7 @@ impl Station {
         self.keep.push(Box::new(token));
         let watch = PeerWatch::default();
         let (gone, lost) = (Arc::clone(&watch.gone), Arc::clone(&watch.lost));
+        let alive = Arc::clone(&watch.alive);
         let peer = peer_of(self.role);
         let peer_key = keys::alive(&self.rig, peer);
         let own = peer_key.clone();
@@ -742,14 +776,22 @@ impl Station {
                     return;
                 }
                 let is_lost = sample.kind() == SampleKind::Delete;
+                // The loss is counted before `alive` falls, so that a gate that sees the peer
+                // not alive also sees the loss.
                 if is_lost {
-                    lost.fetch_add(1, Ordering::Relaxed);
+                    lost.fetch_add(1, Ordering::AcqRel);
+                    alive.store(false, Ordering::Release);
                     tracing::warn!("{lost_log}");
-                } else if let Some(text) = alive_log {
-                    tracing::info!("{text}");
+                } else {
+                    alive.store(true, Ordering::Release);
+                    if let Some(text) = alive_log {
+                        tracing::info!("{text}");
+                    }
                 }
                 gone.store(is_lost, Ordering::Relaxed);
             })
+            // Tokens declared before this subscriber count too (a peer that started first).
+            .history(true)
             .await
             .map_err(StationError::with(format!(
                 "subscribing to the {}'s liveliness",

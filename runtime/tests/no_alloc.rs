@@ -150,6 +150,7 @@ fn control_path_steady_state_allocates_nothing() {
                 non_finite: false,
                 peer_fault: false,
                 realign: phase == 750,
+                session_refused: false,
             };
             // Disengage at 900 then a tracking error at 950 while disabled does nothing; make
             // the fault reachable by engaging again at 920.

@@ -20,6 +20,8 @@ mod step;
 mod summary;
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -30,8 +32,9 @@ use station_runtime::probe::{sample_capacity, write_slave_samples};
 use station_runtime::records::ArrivedSetpoint;
 use station_runtime::skeleton::{Accepted, ControlSpec, InputSpec, OutputSpec, Station, StepIo};
 use station_runtime::station::{StationArgs, configure, init_tracing, station_tokio_runtime};
-use teleop::gate::SetpointGate;
+use teleop::gate::{Admission, Reception, SetpointGate};
 use teleop::playout::Playout;
+use teleop::session::Admitted;
 use teleop::stats::LatencyHistogram;
 
 use crate::config::{Robot, SlaveConfig};
@@ -77,9 +80,15 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     .await?;
     let channels = st.channels(SlaveChannels::add)?;
 
-    // Setpoints: out of the workspace or queued behind an outage (e.g. a TCP backlog after a
+    // The master's liveliness: nothing binds without it, and its loss ends the session.
+    let peer = st.watch_peer("master liveliness token gone", None).await?;
+    // Setpoints: out of the workspace, not of the followed live master session (replayed, a
+    // second master, a lost master's), or queued behind an outage (e.g. a TCP backlog after a
     // cut), never applied; a fresh one's delivery excess feeds the link rule's noise estimate.
     let mut gate = SetpointGate::new(control::paper::slave());
+    let master_session = Arc::new(AtomicU64::new(0));
+    let followed = Arc::clone(&master_session);
+    let presence = peer.clone();
     let spec = InputSpec {
         key: keys::setpoint(&rig),
         what: "setpoint",
@@ -94,15 +103,39 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let setpoints = st
         .input(spec, move |sp, at, counters| {
             let before = gate.rebaselines();
-            let admitted = gate.admit(sp, at.unix_ns);
+            let rx = Reception {
+                unix_ns: at.unix_ns,
+                mono_ns: at.mono_ns,
+                peer: presence.presence(),
+            };
+            let admitted = gate.admit(sp, &rx);
             if gate.rebaselines() > before {
                 counters.note_delay_rebaseline();
             }
-            admitted.map(Accepted::with_excess)
+            let now = gate.master_session();
+            let was = followed.swap(now, Ordering::Relaxed);
+            if let Ok(Admission {
+                session: Admitted::Bound { previous },
+                ..
+            }) = admitted
+            {
+                match previous {
+                    Some(p) => tracing::warn!(
+                        "following master session {now:x}: session {p:x} was silent for {} s",
+                        teleop::session::SESSION_TAKEOVER.as_secs()
+                    ),
+                    None => tracing::info!("following master session {now:x}"),
+                }
+            } else if was != 0 && now == 0 {
+                tracing::warn!(
+                    "master session {was:x} ended (its liveliness token went away): only a \
+                     new session of a live master is followed"
+                );
+            }
+            admitted.map(|a| Accepted::with_excess(a.excess_ns))
         })
         .await?;
     let commands = st.operator_commands(false).await?;
-    let peer = st.watch_peer("master liveliness token gone", None).await?;
 
     // States, one every `state_decimation` periods (the spin window's clock), and their
     // hand-over samples (preallocated, never grow).
@@ -128,6 +161,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     let control = SlaveControl {
         core,
         io: StepIo::new(setpoints, commands, peer, states, rec),
+        master_session,
         phase_lock,
         decimation: u64::from(config.state_decimation),
         // Allocated here, not on the control thread.

@@ -6,6 +6,9 @@
 //! [`SlaveControl::step`] runs on the control thread: it must not allocate, lock or do I/O.
 //! Everything it touches is preallocated (the sample store has its room reserved).
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use anyhow::{Context, Result};
 use control::nalgebra::{SVector, Vector2};
 use protocol::TeleopState;
@@ -81,6 +84,8 @@ pub struct SlaveControl {
     pub playout: Playout<Setpoint>,
     /// The newest setpoint the playout released, and when it was due (monotonic ns).
     pub released: Option<(Setpoint, u64)>,
+    /// The master session the setpoint gate follows (0: none), for the states.
+    pub master_session: Arc<AtomicU64>,
 }
 
 impl ControlStep for SlaveControl {
@@ -139,6 +144,13 @@ impl ControlStep for SlaveControl {
         }
         let out = core.step(tick.t_s, &input);
         if tick.cycle % self.decimation == 0 {
+            // The gate ends the followed session when the master's token goes: from then on
+            // (before the next setpoint arrives to show it) it follows none.
+            core.master_session = if self.io.peer.is_gone() {
+                0
+            } else {
+                self.master_session.load(Ordering::Relaxed)
+            };
             let msg = core.state_message(&out, unix_time_ns());
             if let Some((seq, read_ns, wait_ns)) = applied {
                 let processing_ns = monotonic_ns().saturating_sub(read_ns);

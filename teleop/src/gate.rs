@@ -10,6 +10,8 @@ use std::time::Duration;
 use protocol::DecodeError;
 use serde::{Deserialize, Serialize};
 
+use crate::session::{Admitted, PeerPresence, SessionGate};
+
 /// Why a received payload was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -36,11 +38,25 @@ pub enum RejectReason {
     /// [`MAX_FUTURE`] below the fastest recent delivery): a forged or corrupted `sent_ns`.
     /// It is not learnt, so it cannot move the staleness floor (see [`StalenessFilter`]).
     FutureStamped,
+    /// A message of the followed session whose sequence number does not increase: the same
+    /// message again, or re-stamped (see [`crate::session`]).
+    Replayed,
+    /// A message of another session than the one followed (a second master on the rig, a
+    /// forged or zero session id).
+    ForeignSession,
+    /// A message of a session that ended (its peer's liveliness token went away).
+    EndedSession,
+    /// A message while the peer's liveliness token is not there.
+    NoLivePeer,
+    /// A message of the followed session numbered further ahead than a link could have lost
+    /// ([`crate::session::MAX_SEQ_JUMP`]): a forged or corrupted `seq`, which would otherwise
+    /// make every genuine message after it look replayed.
+    SeqJump,
 }
 
 impl RejectReason {
     /// Every reason, in order.
-    pub const ALL: [RejectReason; 9] = [
+    pub const ALL: [RejectReason; 14] = [
         Self::WrongVersion,
         Self::Malformed,
         Self::NonFinite,
@@ -50,6 +66,11 @@ impl RejectReason {
         Self::WrongDimension,
         Self::Stale,
         Self::FutureStamped,
+        Self::Replayed,
+        Self::ForeignSession,
+        Self::EndedSession,
+        Self::NoLivePeer,
+        Self::SeqJump,
     ];
 
     /// Snake-case name.
@@ -65,6 +86,11 @@ impl RejectReason {
             Self::WrongDimension => "wrong_dimension",
             Self::Stale => "stale",
             Self::FutureStamped => "future_stamped",
+            Self::Replayed => "replayed",
+            Self::ForeignSession => "foreign_session",
+            Self::EndedSession => "ended_session",
+            Self::NoLivePeer => "no_live_peer",
+            Self::SeqJump => "seq_jump",
         }
     }
 
@@ -310,14 +336,37 @@ pub const SETPOINT_MAX_EXTRA_DELAY: Duration = Duration::from_millis(50);
 pub const DELAY_STEP_SETTLE: Duration = Duration::from_millis(150);
 
 /// The slave station's gate for decoded setpoints: one outside the slave's reachable workspace
-/// is `OutOfWorkspace`, one queued behind an outage (more than
+/// is `OutOfWorkspace`; one not of the followed live master session, or not numbered after
+/// the last one, is `Replayed`, `ForeignSession`, `EndedSession` or `NoLivePeer` (see
+/// [`crate::session::SessionGate`]); one queued behind an outage (more than
 /// [`SETPOINT_MAX_EXTRA_DELAY`] beyond the fastest recent delivery) is `Stale`, one stamped
 /// more than [`MAX_FUTURE`] ahead of the recent ones is `FutureStamped`. Used by the
 /// station's input, and by the property test and the fuzz target of its receive path.
 #[derive(Debug, Clone)]
 pub struct SetpointGate {
     robot: control::PlanarRobot<2>,
+    session: SessionGate,
     staleness: StalenessFilter,
+}
+
+/// When a setpoint arrived, and what the master's liveliness was then.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Reception {
+    /// Receive time, ns since the UNIX epoch (compared with the sender's `sent_ns`).
+    pub unix_ns: u64,
+    /// Receive time on the monotonic clock, ns (the session's silence).
+    pub mono_ns: u64,
+    /// The master's liveliness.
+    pub peer: PeerPresence,
+}
+
+/// A setpoint the gate let through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Admission {
+    /// Its delivery excess ([`StalenessFilter::excess_ns`]).
+    pub excess_ns: i128,
+    /// Whether it bound its session (a new master session) or continued the bound one.
+    pub session: Admitted,
 }
 
 impl SetpointGate {
@@ -326,29 +375,44 @@ impl SetpointGate {
     pub fn new(robot: control::PlanarRobot<2>) -> Self {
         Self {
             robot,
+            session: SessionGate::new(),
             staleness: StalenessFilter::new(SETPOINT_MAX_EXTRA_DELAY, Duration::from_secs(1))
                 .rebaselining_after(DELAY_STEP_SETTLE),
         }
     }
 
-    /// `sp`, received at `received_unix_ns`: admitted with its delivery excess
-    /// ([`StalenessFilter::excess_ns`]), or why not.
+    /// `sp`, received as `rx` says: admitted, or why not.
     pub fn admit(
         &mut self,
         sp: &protocol::Setpoint,
-        received_unix_ns: u64,
-    ) -> Result<i128, RejectReason> {
+        rx: &Reception,
+    ) -> Result<Admission, RejectReason> {
         if !crate::slave::SlaveCore::reachable(&self.robot, sp.position_m) {
             return Err(RejectReason::OutOfWorkspace);
         }
-        let excess_ns = self.staleness.excess_ns(received_unix_ns, sp.sent_ns);
+        let session = self
+            .session
+            .admit(sp.session, sp.seq, rx.mono_ns, rx.peer)?;
+        let excess_ns = self.staleness.excess_ns(rx.unix_ns, sp.sent_ns);
         if is_future_stamped(excess_ns) {
             return Err(RejectReason::FutureStamped);
         }
         if excess_ns > SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128 {
             return Err(RejectReason::Stale);
         }
-        Ok(excess_ns)
+        Ok(Admission { excess_ns, session })
+    }
+
+    /// The master session followed; 0 = none.
+    #[must_use]
+    pub fn master_session(&self) -> u64 {
+        self.session.bound()
+    }
+
+    /// Ends the followed session if the master's token went away (see
+    /// [`SessionGate::note_presence`]).
+    pub fn note_presence(&mut self, peer: PeerPresence) {
+        self.session.note_presence(peer);
     }
 
     /// Times the staleness filter took a new floor (a step of the delay) so far.

@@ -5,6 +5,8 @@
 //! - [`link`]: the link rule that tells a brief gap (coast) from a lost link (HOLD), with a
 //!   budget that follows the hosts' measured stalls;
 //! - [`gate`]: what a received message must pass before the control thread may use it;
+//! - [`session`]: which incarnation of its peer a station follows (replays, a second
+//!   master, a lost master's late traffic) and operator commands applied once;
 //! - [`playout`]: the slave's jitter buffer, applying setpoints at the pace they were sent;
 //! - [`stats`]: latency histograms, running means and the `{p50, p99, max}` summaries;
 //! - [`device`]: the device seams, what the cores need of the hardware ([`device::MasterDevice`],
@@ -27,5 +29,6 @@ pub mod machine;
 pub mod master;
 pub mod pair;
 pub mod playout;
+pub mod session;
 pub mod slave;
 pub mod stats;

@@ -61,6 +61,9 @@ pub enum TransitionReason {
     /// A brief gap in the link ended with the target beyond the alignment tolerance: back
     /// to ALIGNING instead of a jump (rule 5 of [`crate::link`]).
     GapRealign,
+    /// The slave follows another master's session: this master is refused (see
+    /// [`crate::session::MasterSession`]).
+    SessionRefused,
 }
 
 impl TransitionReason {
@@ -80,6 +83,7 @@ impl TransitionReason {
             Self::FaultReset => "fault_reset",
             Self::PeerFault => "peer_fault",
             Self::GapRealign => "gap_realign",
+            Self::SessionRefused => "session_refused",
         }
     }
 
@@ -88,7 +92,11 @@ impl TransitionReason {
     pub const fn is_fault(self) -> bool {
         matches!(
             self,
-            Self::TrackingError | Self::LimitViolation | Self::NonFiniteData | Self::PeerFault
+            Self::TrackingError
+                | Self::LimitViolation
+                | Self::NonFiniteData
+                | Self::PeerFault
+                | Self::SessionRefused
         )
     }
 }
@@ -257,6 +265,8 @@ pub struct TeleopInput {
     /// A gap in the link ended with the target beyond the alignment tolerance (an edge): from
     /// ENABLED, back to ALIGNING.
     pub realign: bool,
+    /// The peer follows another station's session (a level): the master is refused.
+    pub session_refused: bool,
 }
 
 impl Default for TeleopInput {
@@ -274,6 +284,7 @@ impl Default for TeleopInput {
             non_finite: false,
             peer_fault: false,
             realign: false,
+            session_refused: false,
         }
     }
 }
@@ -481,6 +492,10 @@ impl TeleopMachine {
         } else if tracking_checked && input.peer_fault {
             // Checked in FAULT too, so that a reset is refused while the peer still reports it.
             Some(TransitionReason::PeerFault)
+        } else if input.session_refused {
+            // In every state: a refused master must not engage, and a reset is refused while
+            // the slave follows another master.
+            Some(TransitionReason::SessionRefused)
         } else {
             None
         }

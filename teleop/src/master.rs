@@ -18,6 +18,7 @@ use protocol::{JointVec, Setpoint, SlaveState};
 use crate::device::{MasterActuation, MasterDevice};
 use crate::link::{HoldBook, LinkMonitor, LinkRule, LinkRuleSettings};
 use crate::machine::{Clutch, LinkStatus, TeleopConfig, TeleopInput, TeleopMachine, Transition};
+use crate::session::{MasterSession, SessionEvent, SessionIds};
 use crate::stats::RunningMeanMax;
 use protocol::TeleopState;
 
@@ -112,6 +113,8 @@ pub struct MasterStep {
     pub null_space_mode: NullSpaceLaw,
     /// The (fresh) slave state reports FAULT.
     pub peer_fault: bool,
+    /// What the slave's report of the followed master session changed this step.
+    pub session_event: Option<SessionEvent>,
 }
 
 /// Running statistics for the summary.
@@ -154,6 +157,7 @@ pub struct MasterCore<const N: usize> {
     qd: SVector<f64, N>,
     /// Statistics.
     pub stats: MasterStats,
+    session: MasterSession,
 }
 
 /// The master could not start: bad tolerances, timeout or budget.
@@ -190,7 +194,21 @@ impl<const N: usize> MasterCore<N> {
             q: joints.q,
             qd: joints.qd,
             stats: MasterStats::default(),
+            session: MasterSession::new(SessionIds::from_entropy()),
         })
+    }
+
+    /// The same core, drawing its session ids from `ids` (reproducible runs, tests).
+    #[must_use]
+    pub fn with_session_ids(mut self, ids: SessionIds) -> Self {
+        self.session = MasterSession::new(ids);
+        self
+    }
+
+    /// This master's session, and what the slave says of it.
+    #[must_use]
+    pub fn session(&self) -> &MasterSession {
+        &self.session
     }
 
     /// The state machine.
@@ -265,10 +283,12 @@ impl<const N: usize> MasterCore<N> {
                 self.stats.ignored_mode_changes += 1;
             }
         }
-        // Links.
+        // Links, and what the slave says of this master's session.
+        let mut session_event = None;
         if input.slave_is_new {
             if let Some(st) = &input.slave {
                 self.link.feed(input.slave_arrival_s, st.seq, st.sent_ns);
+                session_event = self.session.observe(st.master_session, input.now_s);
             }
         }
         self.link
@@ -291,7 +311,12 @@ impl<const N: usize> MasterCore<N> {
         // The machine looks at the worse of the two links.
         let machine_link = link.worse(device_link);
         let slave_fresh = input.slave.filter(|_| link.is_ok());
-        let slave_enabled = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Enabled);
+        // The slave is aligned with this master only while it follows this master's session
+        // (a second master on the rig sees the slave ENABLED under the first).
+        let session = self.session.id();
+        let slave_enabled = slave_fresh.is_some_and(|s| {
+            s.state == protocol::TeleopState::Enabled && s.master_session == session
+        });
         let peer_fault = slave_fresh.is_some_and(|s| s.state == protocol::TeleopState::Fault);
         // A reset is only kept pending if it arrived in FAULT (never armed for a later fault).
         if input.fault_reset && self.machine.state() == TeleopState::Fault {
@@ -313,6 +338,7 @@ impl<const N: usize> MasterCore<N> {
             non_finite,
             peer_fault,
             realign: false,
+            session_refused: self.session.refused_by().is_some(),
         };
         let mut transition = self.machine.step(t_s, &machine_input);
         if let Some(tr) = &transition {
@@ -415,6 +441,7 @@ impl<const N: usize> MasterCore<N> {
             engaged: state.is_engaged(),
             clutch: self.clutch_pressed,
             master_state: state,
+            session: self.session.id(),
         };
         MasterStep {
             state,
@@ -435,6 +462,7 @@ impl<const N: usize> MasterCore<N> {
             device_link,
             null_space_mode: self.controller.mode,
             peer_fault,
+            session_event,
         }
     }
 }
@@ -443,10 +471,22 @@ impl<const N: usize> MasterCore<N> {
 mod tests {
     use super::*;
 
+    /// The session ids of the tests' masters.
+    fn ids() -> SessionIds {
+        SessionIds::seeded(1)
+    }
+
+    /// The session the tests' masters send as (and their slave states follow).
+    fn session() -> u64 {
+        ids().next_id()
+    }
+
     /// The paper's master on the W path with the defaults of the station.
     fn paper_master() -> MasterCore<4> {
         let params = crate::pair::master_params(1000, NullSpaceLaw::Tmi);
-        crate::pair::paper_master(&params, control::Path::w_path()).unwrap()
+        crate::pair::paper_master(&params, control::Path::w_path())
+            .unwrap()
+            .with_session_ids(ids())
     }
 
     fn slave_state(state: protocol::TeleopState) -> SlaveState {
@@ -457,6 +497,7 @@ mod tests {
             seq: 1,
             manipulability: protocol::Spd2::new(m[(0, 0)], m[(0, 1)], m[(1, 1)]).unwrap(),
             state,
+            master_session: session(),
             ..SlaveState::default()
         }
     }
@@ -491,6 +532,47 @@ mod tests {
             out = Some(core.step(t, &input, 0));
         }
         out.unwrap()
+    }
+
+    #[test]
+    fn a_slave_enabled_under_another_masters_session_is_not_followed_and_refuses_this_one() {
+        let mut core = core();
+        let mut other = slave_state(protocol::TeleopState::Enabled);
+        other.master_session = 42;
+        let own = slave_state(protocol::TeleopState::Disabled);
+        let mut step = |k: usize, st: &SlaveState, reset: bool| {
+            let t = k as f64 * 1e-3;
+            let input = MasterInput {
+                slave: Some(*st),
+                slave_is_new: true,
+                slave_arrival_s: t,
+                now_s: t,
+                engage: k == 0,
+                fault_reset: reset,
+                ..MasterInput::default()
+            };
+            core.step(t, &input, 0).state
+        };
+        // Engaged, but the slave follows another master: ALIGNING, never ENABLED...
+        let states: Vec<_> = (0..2000).map(|k| step(k, &other, false)).collect();
+        assert!(!states.contains(&TeleopState::Enabled));
+        assert_eq!(states.last(), Some(&TeleopState::Aligning));
+        // ... and after REFUSE_AFTER_S of that, FAULT session_refused; a reset is refused
+        // while the slave follows the other master...
+        let states: Vec<_> = (2000..3500).map(|k| step(k, &other, k > 3400)).collect();
+        assert_eq!(states.last(), Some(&TeleopState::Fault));
+        // ... and taken once it follows this one.
+        let states: Vec<_> = (3500..3600).map(|k| step(k, &own, k == 3550)).collect();
+        assert_ne!(states.last(), Some(&TeleopState::Fault));
+        assert_eq!(
+            core.machine()
+                .log()
+                .iter()
+                .find(|t| t.to == TeleopState::Fault)
+                .map(|t| t.reason),
+            Some(crate::machine::TransitionReason::SessionRefused)
+        );
+        assert_eq!(core.session().refused_by(), None);
     }
 
     #[test]

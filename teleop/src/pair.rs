@@ -138,6 +138,8 @@ impl<const N: usize> LoopbackPair<N> {
         };
         let slave = self.slave.step(t, &input);
         self.slave.last_applied_seq = master.setpoint.seq;
+        // A perfect link and one master: the slave follows its session.
+        self.slave.master_session = master.setpoint.session;
         self.state = Some(self.slave.state_message(&slave, now_ns));
         PairStep {
             t_s: t,

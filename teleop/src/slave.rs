@@ -154,6 +154,11 @@ pub struct SlaveCore {
     pub age: LatencyHistogram,
     /// Time setpoints wait from arrival to the tick that uses them.
     pub tick_wait: LatencyHistogram,
+    /// This slave's session (its incarnation), in every state it sends.
+    pub session: u64,
+    /// The master session the slave follows (0: none), set by the caller from its session
+    /// gate before each [`Self::state_message`].
+    pub master_session: u64,
 }
 
 /// The slave could not start: bad tolerances, timeout or budget.
@@ -208,6 +213,8 @@ impl SlaveCore {
             state_seq: 0,
             age: LatencyHistogram::new(),
             tick_wait: LatencyHistogram::new(),
+            session: crate::session::SessionIds::from_entropy().next_id(),
+            master_session: 0,
         })
     }
 
@@ -350,6 +357,7 @@ impl SlaveCore {
             // `engaged = false`, which disengages the slave.
             peer_fault: false,
             realign: std::mem::take(&mut self.realign),
+            session_refused: false,
         };
         let before = self.machine.state();
         let mut transition = self.machine.step(t_s, &machine_input);
@@ -539,6 +547,8 @@ impl SlaveCore {
             state: out.state,
             last_applied_setpoint_seq: self.last_applied_seq,
             fault: self.fault_reason(),
+            session: self.session,
+            master_session: self.master_session,
         }
     }
 }
@@ -565,6 +575,7 @@ mod tests {
             engaged: true,
             clutch: false,
             master_state: protocol::TeleopState::Enabled,
+            session: 1,
         }
     }
 

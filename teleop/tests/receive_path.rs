@@ -31,8 +31,9 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use protocol::{Message, MessageKind, PROTOCOL_VERSION, Setpoint, TeleopState, decode_as};
 use teleop::device::{JointTarget, Joints, RobotEvents, SimSlaveRobot, SlaveRobot};
-use teleop::gate::{RejectReason, SetpointGate};
+use teleop::gate::{Reception, RejectReason, SetpointGate};
 use teleop::playout::{Playout, PlayoutSettings, Stamp};
+use teleop::session::PeerPresence;
 use teleop::slave::{SlaveCore, SlaveInput};
 
 /// Cases run.
@@ -46,6 +47,8 @@ const PERIOD_NS: u64 = 1_000_000;
 const MONO0_NS: u64 = 5_000_000_000;
 const UNIX_OFFSET_NS: u64 = 1_700_000_000_000_000_000;
 const START_M: [f64; 2] = teleop::pair::SLAVE_START_M;
+/// The master's first session.
+const SESSION: u64 = 0x5e55_1000;
 
 /// What a joint target must be, or why it is not: finite, within the joint limits and the
 /// parallelogram constraint (so its end-effector is in the workspace), every rate within
@@ -115,6 +118,10 @@ struct Rig {
     applied: HashSet<(u64, u64)>,
     tick: u64,
     master_gone: bool,
+    /// Times the master's token went away, and the master session now (a master that comes
+    /// back after its token went away starts a new one).
+    lost_events: u64,
+    session: u64,
     fault_reset: bool,
     disengage: bool,
     offered: u64,
@@ -148,6 +155,8 @@ impl Rig {
             applied: HashSet::new(),
             tick: 0,
             master_gone: false,
+            lost_events: 0,
+            session: SESSION,
             fault_reset: false,
             disengage: false,
             offered: 0,
@@ -168,8 +177,16 @@ impl Rig {
     /// The station's gate (`slave-station/src/main.rs`).
     fn gate(&mut self, bytes: &[u8]) -> Result<(Setpoint, i128), RejectReason> {
         let sp = decode_as::<Setpoint>(bytes).map_err(|e| RejectReason::of(&e))?;
-        let excess = self.gate.admit(&sp, self.now_unix_ns())?;
-        Ok((sp, excess))
+        let rx = Reception {
+            unix_ns: self.now_unix_ns(),
+            mono_ns: self.now_mono_ns(),
+            peer: PeerPresence {
+                alive: !self.master_gone,
+                lost_events: self.lost_events,
+            },
+        };
+        let admitted = self.gate.admit(&sp, &rx)?;
+        Ok((sp, admitted.excess_ns))
     }
 
     /// A payload arrives now; what the gate accepts must be finite and reachable.
@@ -413,6 +430,7 @@ fn op() -> impl Strategy<Value = Op> {
                     engaged,
                     clutch,
                     master_state,
+                    session: SESSION,
                 };
                 Op::Extreme(sp, sent)
             },
@@ -477,6 +495,7 @@ fn run(engage: Option<[f64; 2]>, ops: &[Op]) -> Result<(u64, u64), TestCaseError
                 engaged,
                 clutch,
                 master_state: TeleopState::Enabled,
+                session: rig.session,
             };
             *last = setpoint_bytes(&sp);
             history.push(last.clone());
@@ -525,6 +544,7 @@ fn run(engage: Option<[f64; 2]>, ops: &[Op]) -> Result<(u64, u64), TestCaseError
             Op::Extreme(sp, sent) => {
                 let sp = Setpoint {
                     sent_ns: sent.at(rig.now_unix_ns()),
+                    session: rig.session,
                     ..*sp
                 };
                 last = setpoint_bytes(&sp);
@@ -541,7 +561,7 @@ fn run(engage: Option<[f64; 2]>, ops: &[Op]) -> Result<(u64, u64), TestCaseError
             }
             Op::OtherKind(k) => {
                 let m: Message = match k % 4 {
-                    0 => protocol::OperatorCommand::Engage.into(),
+                    0 => protocol::Command::new(1, 1, 0, protocol::OperatorCommand::Engage).into(),
                     1 => protocol::SlaveState::default().into(),
                     2 => protocol::DeviceJointState::default().into(),
                     _ => protocol::JointCommand::default().into(),
@@ -557,6 +577,11 @@ fn run(engage: Option<[f64; 2]>, ops: &[Op]) -> Result<(u64, u64), TestCaseError
                 }
             }
             Op::MasterGone(gone) => {
+                if *gone && !rig.master_gone {
+                    rig.lost_events += 1;
+                } else if !*gone && rig.master_gone {
+                    rig.session += 1;
+                }
                 rig.master_gone = *gone;
                 rig.step()?;
             }
@@ -682,11 +707,16 @@ fn a_setpoint_velocity_beyond_the_rate_limits_is_not_commanded() {
 /// master out. Its apparent delay became the staleness filter's floor, which may rise by only
 /// 25 ms per 1 s window and re-baseline by at most 1 s, so every genuine setpoint after it was
 /// `stale` (for about 400 s after a stamp 10 s ahead; for good after `u64::MAX / 2`). Now it
-/// is rejected as `future_stamped` and not learnt; a forged `seq = u64::MAX` at a plausible
-/// time costs the playout buffer one setpoint (the next one is taken for a restarted sender).
+/// is rejected as `future_stamped` and not learnt (it costs the session the one `seq` it
+/// carried). A forged `seq = u64::MAX` at a plausible time would make every genuine setpoint
+/// after it a replay: it is rejected as `seq_jump`.
 #[test]
 fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
-    for (seq, ahead_ns) in [(7, 10_000_000_000u64), (u64::MAX, 0), (7, u64::MAX / 2)] {
+    for (forged_seq, ahead_ns) in [
+        (1501, 10_000_000_000u64),
+        (u64::MAX, 0),
+        (1501, u64::MAX / 2),
+    ] {
         let mut rig = Rig::new();
         let sp = |seq: u64, sent_ns: u64| Setpoint {
             seq,
@@ -696,6 +726,7 @@ fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
             engaged: true,
             clutch: false,
             master_state: TeleopState::Enabled,
+            session: SESSION,
         };
         for k in 1..=1500 {
             let b = setpoint_bytes(&sp(k, rig.now_unix_ns() - 1_000_000));
@@ -704,19 +735,23 @@ fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
         }
         assert!(rig.enabled_ticks > 0);
         let forged = sp(
-            seq,
+            forged_seq,
             rig.now_unix_ns().saturating_add(ahead_ns).max(ahead_ns),
         );
         rig.receive(&setpoint_bytes(&forged)).unwrap();
         rig.step().unwrap();
-        assert_eq!(
+        let (future, jump) = (
             rig.rejected[RejectReason::FutureStamped.index()],
-            u64::from(ahead_ns > 0),
-            "seq {seq}, {ahead_ns} ns ahead"
+            rig.rejected[RejectReason::SeqJump.index()],
+        );
+        assert_eq!(
+            (future, jump),
+            (u64::from(ahead_ns > 0), u64::from(ahead_ns == 0)),
+            "seq {forged_seq}, {ahead_ns} ns ahead"
         );
         // The real master carries on for 5 s.
         let before = rig.enabled_ticks;
-        for k in 1501..6500 {
+        for k in 1502..6500 {
             let b = setpoint_bytes(&sp(k, rig.now_unix_ns() - 1_000_000));
             rig.receive(&b).unwrap();
             rig.step().unwrap();
@@ -724,7 +759,7 @@ fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
         let after = rig.enabled_ticks - before;
         assert!(
             after > 3000,
-            "seq {seq}, {ahead_ns} ns ahead: ENABLED for {after} of the next 5000 ticks \
+            "seq {forged_seq}, {ahead_ns} ns ahead: ENABLED for {after} of the next 5000 ticks \
              (rejected: {:?})",
             rig.rejected
         );

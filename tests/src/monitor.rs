@@ -416,6 +416,24 @@ impl Monitor {
         })
     }
 
+    /// Declares the master's liveliness token on the monitor's session (a test posing as a
+    /// master: the slave binds no setpoint session without a live master); it stays while
+    /// the returned token lives.
+    pub fn declare_master_token(&self) -> Result<zenoh::liveliness::LivelinessToken> {
+        self.rt.block_on(async {
+            let token = self
+                .session
+                .liveliness()
+                .declare_token(keys::alive_master(&Rig::default()))
+                .await
+                .map_err(zerr)?;
+            // The declaration travels before the puts that follow (same link, higher
+            // priority); the pause only lets the slave's callback run first.
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            anyhow::Ok(token)
+        })
+    }
+
     /// Polls every 5 ms until `cond` holds; returns the monitor time then. The error says what
     /// was awaited and what had been received.
     pub fn wait_for(

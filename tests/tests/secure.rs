@@ -144,6 +144,7 @@ fn setpoint(seq: u64) -> Result<Vec<u8>> {
         engaged: true,
         clutch: false,
         master_state: TeleopState::Enabled,
+        session: 1,
     };
     Ok(encode_to_vec(&Message::Setpoint(sp))?)
 }

@@ -554,6 +554,8 @@ fn bad_setpoints_are_rejected_without_motion() -> Result<()> {
         s.wait_listening(port, WAIT)?;
         // No setpoint subscriber of its own: the publisher below must match the slave's.
         let mon = Monitor::connect_without_setpoints(&[port])?;
+        // Posing as a live master: the slave binds no setpoint session without one.
+        let _token = mon.declare_master_token()?;
 
         let good = Setpoint {
             seq: 1,
@@ -563,6 +565,7 @@ fn bad_setpoints_are_rejected_without_motion() -> Result<()> {
             engaged: true,
             clutch: false,
             master_state: TeleopState::Enabled,
+            session: 1,
         };
         let valid = encode_to_vec(&Message::Setpoint(good))?;
         let mut wrong_version = valid.clone();
@@ -613,6 +616,7 @@ fn bad_setpoints_are_rejected_without_motion() -> Result<()> {
             engaged: false,
             clutch: false,
             master_state: TeleopState::Disabled,
+            session: 1,
         }))?;
         let mut all: Vec<Vec<u8>> = payloads.iter().map(|p| p.1.clone()).collect();
         all.push(probe);

@@ -3,9 +3,9 @@
 #![allow(dead_code)]
 
 use protocol::{
-    DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec, LinkHealth,
-    LinkTraffic, Message, NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, Spd2, StationRole,
-    TeleopState,
+    Command, DeviceJointState, DeviceTorque, FaultReason, Heartbeat, JointCommand, JointVec,
+    LinkHealth, LinkTraffic, Message, NullSpaceLaw, OperatorCommand, Setpoint, SlaveState, Spd2,
+    StationRole, TeleopState,
 };
 
 /// A joint vector from a slice that is known to fit.
@@ -22,6 +22,7 @@ pub fn setpoint() -> Setpoint {
         engaged: true,
         clutch: false,
         master_state: TeleopState::Enabled,
+        session: 0x5eed_0001,
     }
 }
 
@@ -36,6 +37,8 @@ pub fn slave_state() -> SlaveState {
         state: TeleopState::Enabled,
         last_applied_setpoint_seq: 41,
         fault: None,
+        session: 0x51a7e,
+        master_session: 0x5eed_0001,
     }
 }
 
@@ -50,6 +53,8 @@ pub fn slave_state_hold() -> SlaveState {
         state: TeleopState::Hold,
         last_applied_setpoint_seq: 0,
         fault: Some(FaultReason::StaleSetpoint),
+        session: u64::MAX,
+        master_session: 0,
     }
 }
 
@@ -152,6 +157,11 @@ pub fn joint_command_hold() -> JointCommand {
     }
 }
 
+/// `c`, command 3 of a console session.
+pub fn cmd(c: OperatorCommand) -> Message {
+    Command::new(0xc0de, 3, 1_700_000_000_000_000_000, c).into()
+}
+
 /// One named sample of every message kind (and every operator command).
 pub fn samples() -> Vec<(&'static str, Message)> {
     vec![
@@ -160,22 +170,22 @@ pub fn samples() -> Vec<(&'static str, Message)> {
         ("slave_state_hold", slave_state_hold().into()),
         ("heartbeat_master", heartbeat_master().into()),
         ("heartbeat_slave_fault", heartbeat_slave_fault().into()),
-        ("cmd_engage", OperatorCommand::Engage.into()),
-        ("cmd_disengage", OperatorCommand::Disengage.into()),
-        ("cmd_clutch_press", OperatorCommand::ClutchPress.into()),
-        ("cmd_clutch_release", OperatorCommand::ClutchRelease.into()),
-        ("cmd_reset_fault", OperatorCommand::ResetFault.into()),
+        ("cmd_engage", cmd(OperatorCommand::Engage)),
+        ("cmd_disengage", cmd(OperatorCommand::Disengage)),
+        ("cmd_clutch_press", cmd(OperatorCommand::ClutchPress)),
+        ("cmd_clutch_release", cmd(OperatorCommand::ClutchRelease)),
+        ("cmd_reset_fault", cmd(OperatorCommand::ResetFault)),
         (
             "cmd_mode_tmi",
-            OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Tmi).into(),
+            cmd(OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Tmi)),
         ),
         (
             "cmd_mode_yoshikawa",
-            OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Yoshikawa).into(),
+            cmd(OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::Yoshikawa)),
         ),
         (
             "cmd_law_none",
-            OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::None).into(),
+            cmd(OperatorCommand::SetNullSpaceLaw(NullSpaceLaw::None)),
         ),
         ("device_joint_state", device_joint_state().into()),
         ("device_torque", device_torque().into()),

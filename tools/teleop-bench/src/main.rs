@@ -324,6 +324,8 @@ fn sample_setpoint(seq: u64) -> Setpoint {
         engaged: true,
         clutch: false,
         master_state: TeleopState::Enabled,
+        // A random session id is a 9- or 10-byte varint, as this one.
+        session: 0x9e37_79b9_7f4a_7c15,
     }
 }
 
@@ -339,6 +341,8 @@ fn sample_state() -> SlaveState {
         state: TeleopState::Enabled,
         last_applied_setpoint_seq: 0,
         fault: None,
+        session: 0xbf58_476d_1ce4_e5b9,
+        master_session: 0x9e37_79b9_7f4a_7c15,
     }
 }
 

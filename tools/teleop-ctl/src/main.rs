@@ -41,6 +41,7 @@ use protocol::{
     StationRole, decode_as, encode_to_vec,
 };
 use station_runtime::net::{NetArgs, Transport};
+use station_runtime::recorder::unix_time_ns;
 use station_runtime::station::init_tracing;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -223,8 +224,12 @@ async fn send(
     timeout_ms: u64,
 ) -> Result<()> {
     let key = keys::operator_command(rig);
-    let payload =
-        encode_to_vec(&Message::OperatorCommand(cmd)).context("encoding the operator command")?;
+    // One console session per run, this run's one command numbered 1: a station applies it
+    // once, however often it is delivered or replayed.
+    let session_id = teleop::session::SessionIds::from_entropy().next_id();
+    let command = protocol::Command::new(session_id, 1, unix_time_ns(), cmd);
+    let payload = encode_to_vec(&Message::OperatorCommand(command))
+        .context("encoding the operator command")?;
     let publisher = session
         .declare_publisher(key.clone())
         .congestion_control(CongestionControl::Block)
