@@ -472,3 +472,31 @@ pub fn write_file(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
 pub fn args(a: &[&str]) -> Vec<String> {
     a.iter().map(|s| (*s).to_owned()).collect()
 }
+
+/// Runs `teleop-bench flood` with `args` (a hostile peer flooding a rig's keys, issue 10) to
+/// its end; returns its report (what it put).
+pub fn flood(args: &[String]) -> Result<serde_json::Value> {
+    let out = std::process::Command::new(bin("teleop-bench")?)
+        .arg("flood")
+        .args(args)
+        .output()
+        .context("running teleop-bench flood")?;
+    if !out.status.success() {
+        bail!(
+            "teleop-bench flood failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    serde_json::from_slice(&out.stdout).context("reading the flood's report")
+}
+
+/// The flood tests' rate, puts per second (`TELEOP_FLOOD_RATE`; 0, the default: as fast as the
+/// link takes them). `TELEOP_FLOOD_RATE=1` runs the same tests as their own no-flood baseline
+/// (`docs/bench/2026-12-23-flood.md`).
+#[must_use]
+pub fn flood_rate() -> u32 {
+    std::env::var("TELEOP_FLOOD_RATE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}

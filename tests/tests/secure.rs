@@ -396,3 +396,87 @@ fn the_same_setpoints_with_the_masters_certificate_arrive() -> Result<()> {
     assert!(rx > put / 2, "put {put}, slave rx {rx}\n{}", slave.logs());
     Ok(())
 }
+
+/// The hostile-traffic test on the secure profile: while the pair runs the W task, a third
+/// process with the operator's certificate and **no rules of its own** (a rogue console)
+/// floods the rig's keys for 6 s as fast as the link takes it: random bytes, oversized
+/// payloads, valid-looking setpoints of fresh sessions, a replayed setpoint, foreign slave
+/// states, junk on the other keys, and it declares both stations' liveliness tokens. The
+/// stations' access control delivers none of it: neither input rejects a single payload (what
+/// arrives is only the other station's), the slave takes the master's setpoints throughout,
+/// and the pair stays engaged. (HOLDs and loop timing under the flood against the same run
+/// without one are measured outside CI: `docs/bench/2026-12-23-flood.md`.)
+#[test]
+fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
+    let _serial = serial();
+    let r = SecureRig::new()?;
+    let mut slave = r.start_slave(16.0)?;
+    let mut master = Station::start(
+        "master-station",
+        "master",
+        &r.station_args(Role::Master, 13.0),
+        r.path(),
+    )?;
+    std::thread::sleep(Duration::from_secs(3));
+    let report = integration_tests::flood(&args(&[
+        "--config",
+        &r.files.zenoh_config(Role::Operator).display().to_string(),
+        "--cfg",
+        "access_control/enabled:false",
+        "--cfg",
+        "listen/endpoints:[]",
+        "--rig",
+        r.rig.as_str(),
+        "--duration",
+        "6",
+        "--settle",
+        "0.5",
+        "--rate",
+        &integration_tests::flood_rate().to_string(),
+    ]))?;
+    let ok_m = master.wait(Duration::from_secs(60))?;
+    let ok_s = slave.wait(Duration::from_secs(60))?;
+    if !(ok_m && ok_s) {
+        bail!("a station failed\n{}\n{}", master.logs(), slave.logs());
+    }
+    let s = read_json(&r.path().join("slave.json"))?;
+    let m = read_json(&r.path().join("master.json"))?;
+    let puts = report["puts"].as_u64().unwrap_or(0);
+    let (rx_s, tx_m) = (
+        s["link"]["rx"].as_u64().unwrap_or(0),
+        m["link"]["tx"].as_u64().unwrap_or(0),
+    );
+    println!(
+        "flood {report}\nslave link {}, hold {}, loop {}\nmaster link {}",
+        s["link"], s["hold"], s["loop"], m["link"]
+    );
+    if integration_tests::flood_rate() == 0 {
+        assert!(puts > 5_000, "the flood put only {puts} payloads");
+    }
+    // What the flood would be rejected as, had any of it been delivered (a station's own
+    // start may add a few `no_live_peer`: its peer's first messages before its token).
+    for reason in [
+        "wrong_version",
+        "malformed",
+        "wrong_kind",
+        "replayed",
+        "foreign_session",
+        "seq_jump",
+    ] {
+        for (who, summary) in [("slave", &s), ("master", &m)] {
+            let n = summary["link"]["rejected_by"][reason].as_u64().unwrap_or(0);
+            assert_eq!(
+                n, 0,
+                "{who} rejected {n} as {reason}: the flood was delivered"
+            );
+        }
+    }
+    assert!(
+        rx_s * 10 >= tx_m * 9,
+        "the slave took {rx_s} of the master's {tx_m} setpoints"
+    );
+    let tr = transitions(&s);
+    assert!(tr.iter().any(|t| t.1 == "enabled"), "{tr:?}");
+    assert!(!tr.iter().any(|t| t.1 == "fault"), "{tr:?}");
+    Ok(())
+}

@@ -309,3 +309,71 @@ fn an_operator_command_is_applied_once() -> Result<()> {
         Ok(())
     })
 }
+
+/// The same flood on the **plain** profile (no access control: everything is delivered), as
+/// the control of `secure.rs`'s flood test: the stations reject every flooded payload by
+/// reason (`wrong_version`, `foreign_session`, `replayed`: the flood replays the real master's
+/// newest setpoint, which it can subscribe to here, ...), and the slave follows the real
+/// master's session throughout; what the flood costs in HOLDs and loop timing is printed here
+/// and measured in `docs/bench/2026-12-23-flood.md`.
+#[test]
+fn a_flood_on_the_plain_profile_is_rejected_and_never_followed() -> Result<()> {
+    let _g = serial();
+    let dir = tempfile::tempdir()?;
+    diagnosed(dir.path(), |dir| {
+        let ports = Ports::free()?;
+        let (mut s, mut m, mon) = pair(dir, ports, &[])?;
+        wait_enabled(&mon)?;
+        let real = mon
+            .states()
+            .last()
+            .map(|(_, st)| st.master_session)
+            .context("no slave state")?;
+        let t_flood = mon.now();
+        let mut a = ports.connect_args();
+        a.extend(integration_tests::args(&[
+            "--duration",
+            "6",
+            "--settle",
+            "0.5",
+            "--no-multicast-scouting",
+            "--rate",
+            &integration_tests::flood_rate().to_string(),
+        ]));
+        let report = integration_tests::flood(&a)?;
+        std::thread::sleep(Duration::from_millis(300));
+        let states = mon.states();
+        stop_all(&mut [&mut m, &mut s])?;
+        let ss = read_json(&dir.join("slave.json"))?;
+        let ms = read_json(&dir.join("master.json"))?;
+        let diag = diagnose(dir);
+        println!("{}", station_line(dir));
+        println!(
+            "flood {report}\nslave link {}, hold {}\nmaster link {}",
+            ss["link"], ss["hold"], ms["link"]
+        );
+        let puts = report["puts"].as_u64().unwrap_or(0);
+        if integration_tests::flood_rate() == 0 {
+            assert!(puts > 5_000, "the flood put only {puts} payloads\n{diag}");
+            // Delivered (no access control) and rejected by reason.
+            for reason in ["foreign_session", "replayed", "wrong_version"] {
+                assert!(count(&ss, reason) > 0, "no {reason} at the slave\n{diag}");
+            }
+            assert!(count(&ms, "foreign_session") > 0, "{diag}");
+        }
+        // Never followed: every slave state during and after the flood names the real
+        // master's session (or none, while a HOLD lets it go).
+        let followed: Vec<u64> = states
+            .iter()
+            .filter(|(t, _)| *t > t_flood)
+            .map(|(_, st)| st.master_session)
+            .filter(|&x| x != real && x != 0)
+            .collect();
+        assert!(
+            followed.is_empty(),
+            "the slave followed {} other session(s) during the flood\n{diag}",
+            followed.len()
+        );
+        Ok(())
+    })
+}

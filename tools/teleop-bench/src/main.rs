@@ -76,6 +76,7 @@ use teleop_certs::{InitOptions, ProfileFiles, Role};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
+mod flood;
 mod router;
 
 /// Station round trip vs bare Zenoh ping-pong, side by side.
@@ -101,6 +102,10 @@ enum Command {
     /// A Zenoh router (stations in `--mode client` connect to it; the `router` variant's):
     /// listens on `--listen`, multicast scouting off, until SIGINT/SIGTERM or `--duration`.
     Router(router::RouterArgs),
+    /// A hostile peer: floods a rig's keys with random bytes, oversized payloads,
+    /// valid-looking setpoints of fresh sessions, a replayed setpoint and foreign slave
+    /// states, as fast as the link takes them (or at `--rate`), and prints what it put.
+    Flood(flood::FloodArgs),
 }
 
 #[derive(Debug, Clone, Args)]
@@ -302,6 +307,7 @@ fn main() -> Result<()> {
         Some(Command::Ping(a)) => tokio_rt()?.block_on(ping(a)),
         Some(Command::Pong(a)) => tokio_rt()?.block_on(pong(a)),
         Some(Command::Router(a)) => tokio_rt()?.block_on(router::router(a)),
+        Some(Command::Flood(a)) => tokio_rt()?.block_on(flood::flood(a)),
         Some(Command::Run(a)) => run(&a),
         None => run(&cli.run),
     }
