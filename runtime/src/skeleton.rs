@@ -54,6 +54,17 @@ use crate::station::{
     print_ignoring_broken_pipe, spawn_recorder_feeder, stop_on_signals, write_json,
 };
 
+/// The process's peak resident memory so far, KiB (`VmHWM` of `/proc/self/status`); `None`
+/// where that file is not there (not Linux).
+#[must_use]
+pub fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
 /// The control thread hands the link health to the heartbeat task every this many cycles.
 pub(crate) const HEALTH_EVERY_CYCLES: u64 = 10;
 
@@ -1095,6 +1106,9 @@ impl<S> Finished<S> {
                 "put_errors": self.outbox.put_errors.load(Ordering::Relaxed),
             },
             "recording": self.recording,
+            "process": {
+                "peak_rss_kib": peak_rss_kib(),
+            },
         });
         match json {
             serde_json::Value::Object(map) => map,

@@ -447,8 +447,9 @@ fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
         m["link"]["tx"].as_u64().unwrap_or(0),
     );
     println!(
-        "flood {report}\nslave link {}, hold {}, loop {}\nmaster link {}",
-        s["link"], s["hold"], s["loop"], m["link"]
+        "flood {report}\nslave link {}, hold {}, loop {}, process {}\nmaster link {}, loop {}, \
+         process {}",
+        s["link"], s["hold"], s["loop"], s["process"], m["link"], m["loop"], m["process"]
     );
     if integration_tests::flood_rate() == 0 {
         assert!(puts > 5_000, "the flood put only {puts} payloads");

@@ -349,8 +349,15 @@ fn a_flood_on_the_plain_profile_is_rejected_and_never_followed() -> Result<()> {
         let diag = diagnose(dir);
         println!("{}", station_line(dir));
         println!(
-            "flood {report}\nslave link {}, hold {}\nmaster link {}",
-            ss["link"], ss["hold"], ms["link"]
+            "flood {report}\nslave link {}, hold {}, loop {}, process {}\nmaster link {}, loop \
+             {}, process {}",
+            ss["link"],
+            ss["hold"],
+            ss["loop"],
+            ss["process"],
+            ms["link"],
+            ms["loop"],
+            ms["process"]
         );
         let puts = report["puts"].as_u64().unwrap_or(0);
         if integration_tests::flood_rate() == 0 {
