@@ -22,6 +22,11 @@ pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// The farthest ahead the relay schedules anything, s (about 31 years): later times are
+/// clamped to it ([`Link::instant`]); [`crate::profile::MAX_SCHEDULE_S`] keeps valid
+/// profiles far below it.
+pub const FAR_S: f64 = 1e9;
+
 /// One direction: its shaper and what happened to its chunks after the shaper.
 pub struct Direction {
     /// The impairment model.
@@ -156,9 +161,12 @@ impl Link {
         self.start.elapsed().as_secs_f64()
     }
 
-    /// The instant `t_s` seconds after the start.
+    /// The instant `t_s` seconds after the start; a time too far ahead to represent is
+    /// [`FAR_S`] after the start (never a panic, whatever the schedule).
     pub fn instant(&self, t_s: f64) -> Instant {
-        self.start + Duration::from_secs_f64(t_s.max(0.0))
+        let far = Duration::from_secs_f64(FAR_S);
+        let d = Duration::try_from_secs_f64(t_s.max(0.0)).map_or(far, |d| d.min(far));
+        self.start.checked_add(d).unwrap_or(self.start)
     }
 
     /// One direction, locked.

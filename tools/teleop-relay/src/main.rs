@@ -255,8 +255,8 @@ fn run(cli: Cli) -> Result<()> {
         return Ok(());
     }
     if let Some(d) = cli.duration {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--duration {d}: seconds > 0");
+        if !(d.is_finite() && d > 0.0 && d <= teleop_relay::link::FAR_S) {
+            bail!("--duration {d}: seconds in (0, 1e9]");
         }
     }
     let profile = profile(&cli)?;

@@ -445,34 +445,25 @@ impl Profile {
         for (d, imp) in self.start.iter().enumerate() {
             validate_impairment(imp, DIRECTION_NAMES[d])?;
         }
+        let within = |v: f64| v.is_finite() && (0.0..=MAX_SCHEDULE_S).contains(&v);
         for (i, o) in self.outages.iter().enumerate() {
             let f = |name: &str| format!("outage[{i}].{name}");
-            check(
-                &f("at_s"),
-                o.at_s,
-                o.at_s.is_finite() && o.at_s >= 0.0,
-                "seconds >= 0",
-            )?;
+            check(&f("at_s"), o.at_s, within(o.at_s), "seconds in [0, 1e7]")?;
             check(
                 &f("for_s"),
                 o.for_s,
-                o.for_s.is_finite() && o.for_s > 0.0,
-                "seconds > 0",
+                within(o.for_s) && o.for_s > 0.0,
+                "seconds in (0, 1e7]",
             )?;
         }
         for (i, c) in self.changes.iter().enumerate() {
             let f = |name: &str| format!("change[{i}].{name}");
-            check(
-                &f("at_s"),
-                c.at_s,
-                c.at_s.is_finite() && c.at_s >= 0.0,
-                "seconds >= 0",
-            )?;
+            check(&f("at_s"), c.at_s, within(c.at_s), "seconds in [0, 1e7]")?;
             check(
                 &f("ramp_s"),
                 c.ramp_s,
-                c.ramp_s.is_finite() && c.ramp_s >= 0.0,
-                "seconds >= 0",
+                within(c.ramp_s),
+                "seconds in [0, 1e7]",
             )?;
             for (d, imp) in c.to.iter().enumerate() {
                 validate_impairment(imp, &f(DIRECTION_NAMES[d]))?;
@@ -482,6 +473,14 @@ impl Profile {
     }
 }
 
+/// The latest a schedule entry may start, and the longest it may last, s (about 116 days):
+/// anything more is a typo, and the relay's clock arithmetic stays exact.
+pub const MAX_SCHEDULE_S: f64 = 1e7;
+
+/// The lowest rate limit accepted, Mbit/s (1 kbit/s; 0 is no limit): below it a single chunk
+/// would be due in centuries.
+pub const MIN_RATE_MBIT_S: f64 = 1e-3;
+
 /// The directions' names, by index.
 pub const DIRECTION_NAMES: [&str; 2] = ["up", "down"];
 
@@ -489,9 +488,15 @@ fn check(field: &str, value: f64, ok: bool, rule: &'static str) -> Result<(), Pr
     if ok {
         Ok(())
     } else {
+        // Absurd values in scientific notation (1e300 is 301 digits otherwise).
+        let tiny_or_huge = value != 0.0 && !(1e-4..1e9).contains(&value.abs());
         Err(ProfileError::Invalid {
             field: field.to_owned(),
-            value: value.to_string(),
+            value: if tiny_or_huge {
+                format!("{value:e}")
+            } else {
+                value.to_string()
+            },
             rule,
         })
     }
@@ -587,8 +592,10 @@ pub fn validate_impairment(imp: &Impairment, prefix: &str) -> Result<(), Profile
         check(
             &r("mbit_s"),
             rate.mbit_s,
-            rate.mbit_s.is_finite() && (0.0..=100_000.0).contains(&rate.mbit_s),
-            "Mbit/s in [0, 100000] (0: no limit)",
+            rate.mbit_s == 0.0
+                || (rate.mbit_s.is_finite()
+                    && (MIN_RATE_MBIT_S..=100_000.0).contains(&rate.mbit_s)),
+            "Mbit/s 0 (no limit) or in [0.001, 100000]",
         )?;
         check(
             &r("burst_kb"),
@@ -609,6 +616,45 @@ pub fn validate_impairment(imp: &Impairment, prefix: &str) -> Result<(), Profile
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Regressions found by the `relay_profile` and `relay_control` fuzz targets
+    /// (`fuzz/regressions/`): schedules and rates the relay's clock cannot represent were
+    /// accepted, then killed its timeline or reader thread.
+    #[test]
+    fn absurd_times_and_rates_are_refused() {
+        for (text, field) in [
+            ("[[outage]]\nat_s = 1e300\nfor_s = 1.0\n", "outage[0].at_s"),
+            (
+                "[[outage]]\nat_s = 20.01e300\nfor_s = 1.0\n",
+                "outage[0].at_s",
+            ),
+            ("[[outage]]\nat_s = 1.0\nfor_s = 1e300\n", "outage[0].for_s"),
+            (
+                "[[change]]\nat_s = 1e300\nlink = { delay_ms = 5 }\n",
+                "change[0].at_s",
+            ),
+            (
+                "[[change]]\nat_s = 1\nramp_s = 1e300\nlink = { delay_ms = 5 }\n",
+                "change[0].ramp_s",
+            ),
+            (
+                "[link.rate]\nmbit_s = 1e-300\nburst_kb = 0.0\nqueue_kb = 0.001\n",
+                "up.rate.mbit_s",
+            ),
+        ] {
+            let err = Profile::from_toml(&format!("description = \"x\"\n{text}"), "t")
+                .expect_err(text)
+                .to_string();
+            assert!(err.contains(field), "{text}: {err}");
+        }
+        // The bounds themselves are fine, and 0 is still "no limit".
+        Profile::from_toml(
+            "[[outage]]\nat_s = 1e7\nfor_s = 1e7\n[link.rate]\nmbit_s = 0.001\nqueue_kb = 1\n",
+            "t",
+        )
+        .unwrap();
+        Profile::from_toml("[link.rate]\nmbit_s = 0\nqueue_kb = 1\n", "t").unwrap();
+    }
 
     #[test]
     fn every_preset_loads() {
