@@ -285,24 +285,28 @@ fn check_reachable(robot: &PlanarRobot<2>, p: [f64; 2]) -> Result<(), TestCaseEr
     Ok(())
 }
 
+/// Unsigned LEB128, as the wire writes `u64`.
+fn varint(b: &mut Vec<u8>, mut v: u64) {
+    loop {
+        let byte = (v & 0x7f) as u8;
+        v >>= 7;
+        if v == 0 {
+            b.push(byte);
+            break;
+        }
+        b.push(byte | 0x80);
+    }
+}
+
 /// The encoding of a setpoint; one with a non-finite float (which `encode` refuses) is
-/// written by hand in the version-1 layout, as a hostile peer would.
+/// written by hand in the version-2 layout, as a hostile peer would.
 fn setpoint_bytes(sp: &Setpoint) -> Vec<u8> {
     if let Ok(b) = protocol::encode_to_vec(&Message::Setpoint(*sp)) {
         return b;
     }
     let mut b = vec![PROTOCOL_VERSION, MessageKind::Setpoint.tag()];
-    for mut v in [sp.seq, sp.sent_ns] {
-        loop {
-            let byte = (v & 0x7f) as u8;
-            v >>= 7;
-            if v == 0 {
-                b.push(byte);
-                break;
-            }
-            b.push(byte | 0x80);
-        }
-    }
+    varint(&mut b, sp.seq);
+    varint(&mut b, sp.sent_ns);
     for v in sp.position_m.iter().chain(&sp.velocity_mps) {
         b.extend_from_slice(&v.to_le_bytes());
     }
@@ -311,6 +315,7 @@ fn setpoint_bytes(sp: &Setpoint) -> Vec<u8> {
         u8::from(sp.clutch),
         sp.master_state as u8,
     ]);
+    varint(&mut b, sp.session);
     b
 }
 
@@ -710,6 +715,27 @@ fn a_setpoint_velocity_beyond_the_rate_limits_is_not_commanded() {
 /// is rejected as `future_stamped` and not learnt (it costs the session the one `seq` it
 /// carried). A forged `seq = u64::MAX` at a plausible time would make every genuine setpoint
 /// after it a replay: it is rejected as `seq_jump`.
+/// The hand-written encoding of a non-finite setpoint is what a hostile peer would send: a
+/// well-formed version-2 body whose float is NaN, rejected as `non_finite` (not as a body
+/// the decoder cannot read).
+#[test]
+fn a_hand_written_non_finite_setpoint_is_rejected_as_non_finite() {
+    let sp = Setpoint {
+        seq: 1,
+        sent_ns: 1,
+        position_m: [f64::NAN, 0.1],
+        velocity_mps: [0.0, f64::INFINITY],
+        engaged: true,
+        clutch: false,
+        master_state: TeleopState::Enabled,
+        session: SESSION,
+    };
+    assert_eq!(
+        decode_as::<Setpoint>(&setpoint_bytes(&sp)).map_err(|e| RejectReason::of(&e)),
+        Err(RejectReason::NonFinite)
+    );
+}
+
 #[test]
 fn a_future_stamped_setpoint_does_not_lock_the_master_out() {
     for (forged_seq, ahead_ns) in [
