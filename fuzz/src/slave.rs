@@ -1,25 +1,122 @@
 //! The slave's receive path without a network: the setpoint gate of `slave-station`
-//! (`decode_as::<Setpoint>`, then [`teleop::gate::SetpointGate`], the one the station uses),
-//! the playout buffer and [`SlaveCore`] on the simulated slave, wired as
-//! `slave-station/src/step.rs` wires them, with a device that checks every joint target the
-//! core commands.
+//! (`decode_as::<Setpoint>`, then [`teleop::gate::SetpointGate`], the one the station uses,
+//! with the master's liveliness as [`Reception::peer`]), the playout buffer and [`SlaveCore`]
+//! on the simulated slave, wired as `slave-station/src/step.rs` wires them, with a device
+//! that checks every joint target the core commands.
+//!
+//! The gate's session verdicts are checked against [`SessionModel`], the rules of
+//! `teleop::session` for the slave (the master's session ends when its token goes away)
+//! written out from its documentation.
 
-use std::collections::HashSet;
+use std::collections::{HashSet, VecDeque};
 use std::sync::{Arc, Mutex};
 
 use control::PlanarRobot;
 use control::nalgebra::{SVector, Vector2};
 use protocol::{Setpoint, decode_as};
 use teleop::device::{JointTarget, Joints, RobotEvents, SimSlaveRobot, SlaveRobot};
-use teleop::gate::{self, RejectReason};
+use teleop::gate::{self, Admission, Reception, RejectReason};
 use teleop::playout::{Playout, PlayoutSettings, Stamp};
+use teleop::session::{Admitted, ENDED_SESSIONS, MAX_SEQ_JUMP, PeerPresence, SESSION_TAKEOVER};
 use teleop::slave::{SlaveCore, SlaveInput, SlaveOutput};
+
+/// What the slave's session gate must answer, from `teleop::session`'s rules (the gate of
+/// the master's setpoints, `OnPeerLost::End`): a message binds its session only while the
+/// peer is alive and nothing is bound (`no_live_peer` otherwise); within the bound session
+/// `seq` must increase (`replayed`), by at most [`MAX_SEQ_JUMP`] (`seq_jump`); session 0, or
+/// another session while the bound one is alive and sent within [`SESSION_TAKEOVER`], is
+/// `foreign_session`; a session that ended (bound when the peer's token went away, or taken
+/// over), among the last [`ENDED_SESSIONS`] to end, is `ended_session`.
+#[derive(Debug, Clone, Default)]
+pub struct SessionModel {
+    /// Bound session, its last seq and when its last message passed (monotonic ns).
+    bound: Option<(u64, u64, u64)>,
+    /// The sessions that ended, oldest first (at most [`ENDED_SESSIONS`]).
+    ended: VecDeque<u64>,
+    /// Loss events of the peer seen so far.
+    lost_seen: u64,
+    /// Sessions ended so far.
+    pub ended_count: u64,
+}
+
+impl SessionModel {
+    /// The bound session; 0 = none.
+    #[must_use]
+    pub fn bound(&self) -> u64 {
+        self.bound.map_or(0, |b| b.0)
+    }
+
+    fn end(&mut self, session: u64) {
+        if self.ended.len() == ENDED_SESSIONS {
+            self.ended.pop_front();
+        }
+        self.ended.push_back(session);
+        self.ended_count += 1;
+    }
+
+    fn bind(&mut self, session: u64, seq: u64, now_ns: u64) {
+        self.bound = Some((session, seq, now_ns));
+    }
+
+    /// The verdict on a message of `session` numbered `seq` at `now_ns` (monotonic) with the
+    /// peer `peer`, and what it does to the binding.
+    pub fn admit(
+        &mut self,
+        session: u64,
+        seq: u64,
+        now_ns: u64,
+        peer: PeerPresence,
+    ) -> Result<Admitted, RejectReason> {
+        if peer.lost_events != self.lost_seen {
+            self.lost_seen = peer.lost_events;
+            if let Some((s, _, _)) = self.bound.take() {
+                self.end(s);
+            }
+        }
+        if session == 0 {
+            return Err(RejectReason::ForeignSession);
+        }
+        match self.bound {
+            Some((s, last_seq, _)) if s == session => {
+                if seq <= last_seq {
+                    Err(RejectReason::Replayed)
+                } else if seq - last_seq > MAX_SEQ_JUMP {
+                    Err(RejectReason::SeqJump)
+                } else {
+                    self.bind(session, seq, now_ns);
+                    Ok(Admitted::Same)
+                }
+            }
+            _ if self.ended.contains(&session) => Err(RejectReason::EndedSession),
+            None if !peer.alive => Err(RejectReason::NoLivePeer),
+            None => {
+                self.bind(session, seq, now_ns);
+                Ok(Admitted::Bound { previous: None })
+            }
+            Some((s, _, last_ns)) => {
+                let silent_ns = now_ns.saturating_sub(last_ns);
+                if !peer.alive || u128::from(silent_ns) < SESSION_TAKEOVER.as_nanos() {
+                    Err(RejectReason::ForeignSession)
+                } else {
+                    self.end(s);
+                    self.bind(session, seq, now_ns);
+                    Ok(Admitted::Bound { previous: Some(s) })
+                }
+            }
+        }
+    }
+}
 
 /// The slave station's setpoint gate: decoding, then [`gate::SetpointGate`].
 pub struct SetpointGate {
     robot: PlanarRobot<2>,
     inner: gate::SetpointGate,
     max_extra_ns: i128,
+    model: SessionModel,
+    /// Payloads accepted.
+    pub accepted: u64,
+    /// Payloads rejected, by reason ([`RejectReason::index`]).
+    pub rejected: [u64; RejectReason::ALL.len()],
 }
 
 impl Default for SetpointGate {
@@ -29,42 +126,90 @@ impl Default for SetpointGate {
             robot,
             inner: gate::SetpointGate::new(robot),
             max_extra_ns: gate::SETPOINT_MAX_EXTRA_DELAY.as_nanos() as i128,
+            model: SessionModel::default(),
+            accepted: 0,
+            rejected: [0; RejectReason::ALL.len()],
         }
     }
 }
 
 impl SetpointGate {
-    /// A payload received at `unix_ns`: the setpoint and its delivery excess, or why not.
-    pub fn admit(&mut self, bytes: &[u8], unix_ns: u64) -> Result<(Setpoint, i128), RejectReason> {
-        let sp = decode_as::<Setpoint>(bytes).map_err(|e| RejectReason::of(&e))?;
-        let excess = self.inner.admit(&sp, unix_ns)?;
-        Ok((sp, excess))
+    /// A payload received as `rx` says: the setpoint and its admission, or why not.
+    pub fn admit(
+        &mut self,
+        bytes: &[u8],
+        rx: &Reception,
+    ) -> Result<(Setpoint, Admission), RejectReason> {
+        let verdict = decode_as::<Setpoint>(bytes)
+            .map_err(|e| RejectReason::of(&e))
+            .and_then(|sp| self.inner.admit(&sp, rx).map(|a| (sp, a)));
+        match &verdict {
+            Ok(_) => self.accepted += 1,
+            Err(r) => self.rejected[r.index()] += 1,
+        }
+        verdict
     }
 
-    /// [`Self::admit`] and the invariants of its answer.
+    /// The master session the gate follows; 0 = none.
+    #[must_use]
+    pub fn master_session(&self) -> u64 {
+        self.inner.master_session()
+    }
+
+    /// The session model the verdicts are checked against.
+    #[must_use]
+    pub fn model(&self) -> &SessionModel {
+        &self.model
+    }
+
+    /// [`Self::admit`] and the invariants of its answer: a decoder's rejection is the
+    /// decoder's category; a decoded setpoint out of the workspace is `out_of_workspace` (the
+    /// session is not looked at); a reachable one gets exactly the session verdict of
+    /// [`SessionModel`], and if that lets it through, is accepted (within the staleness
+    /// bound), `stale` or `future_stamped`; the gate follows the session the model says.
     pub fn admit_checked(
         &mut self,
         bytes: &[u8],
-        unix_ns: u64,
-    ) -> Result<(Setpoint, i128), RejectReason> {
-        let verdict = self.admit(bytes, unix_ns);
+        rx: &Reception,
+    ) -> Result<(Setpoint, Admission), RejectReason> {
+        let verdict = self.admit(bytes, rx);
         let decoded = decode_as::<Setpoint>(bytes);
         match (&verdict, &decoded) {
-            (Ok((sp, excess)), Ok(d)) => {
-                assert_eq!(sp, d);
-                check_reachable(&self.robot, sp.position_m);
-                assert!(sp.velocity_mps.iter().all(|v| v.is_finite()));
-                assert!(*excess <= self.max_extra_ns, "excess {excess} accepted");
-            }
-            (Err(RejectReason::OutOfWorkspace), Ok(d)) => {
-                assert!(!SlaveCore::reachable(&self.robot, d.position_m));
-            }
-            (Err(RejectReason::Stale | RejectReason::FutureStamped), Ok(d)) => {
-                assert!(SlaveCore::reachable(&self.robot, d.position_m));
-            }
             (Err(r), Err(e)) => assert_eq!(*r, RejectReason::of(e)),
-            (v, d) => panic!("gate {v:?} for decode {d:?}"),
+            (_, Ok(d)) if !SlaveCore::reachable(&self.robot, d.position_m) => {
+                assert_eq!(
+                    verdict.as_ref().map(|_| ()),
+                    Err(&RejectReason::OutOfWorkspace),
+                    "unreachable {d:?}"
+                );
+            }
+            (_, Ok(d)) => {
+                let expected = self.model.admit(d.session, d.seq, rx.mono_ns, rx.peer);
+                match &verdict {
+                    Ok((sp, a)) => {
+                        assert_eq!(sp, d);
+                        check_reachable(&self.robot, sp.position_m);
+                        assert!(sp.velocity_mps.iter().all(|v| v.is_finite()));
+                        let excess = a.excess_ns;
+                        assert!(excess <= self.max_extra_ns, "excess {excess} accepted");
+                        assert_eq!(Ok(a.session), expected, "{d:?} at {rx:?}");
+                    }
+                    Err(r @ (RejectReason::Stale | RejectReason::FutureStamped)) => {
+                        assert!(
+                            expected.is_ok(),
+                            "{r:?}, expected {expected:?}: {d:?} at {rx:?}"
+                        );
+                    }
+                    Err(r) => assert_eq!(Err(*r), expected, "{d:?} at {rx:?}"),
+                }
+            }
+            (Ok(v), Err(e)) => panic!("gate accepted {v:?}, decode said {e:?}"),
         }
+        assert_eq!(
+            self.inner.master_session(),
+            self.model.bound(),
+            "the session followed"
+        );
         verdict
     }
 }
@@ -177,6 +322,11 @@ pub const MONO0_NS: u64 = 5_000_000_000;
 pub const UNIX_OFFSET_NS: u64 = 1_700_000_000_000_000_000;
 /// Where the simulated slave starts (the stations' default).
 pub const START_M: [f64; 2] = teleop::pair::SLAVE_START_M;
+/// The master's first session (a master that comes back after its token went away starts
+/// the next one).
+pub const SESSION: u64 = 0x5e55_1000;
+/// The session of a second master on the rig.
+pub const OTHER_SESSION: u64 = 0x07e4_0000_0000_0001;
 
 /// Counts of one run.
 #[derive(Debug, Clone, Copy, Default)]
@@ -208,12 +358,17 @@ pub struct SlaveRig {
     arrivals: Vec<(Setpoint, u64, u64)>,
     excess_max_ns: u64,
     released: Option<(Setpoint, u64)>,
-    applied: HashSet<(u64, u64)>,
+    /// (session, seq, sent_ns) of every setpoint released.
+    applied: HashSet<(u64, u64, u64)>,
     tick: u64,
     period_ns: u64,
     last_x_cmd: Option<[f64; 2]>,
-    /// The master's liveliness token is gone.
-    pub master_gone: bool,
+    /// The master's liveliness token is gone ([`Self::set_master_gone`]).
+    master_gone: bool,
+    /// Times the master's token went away.
+    lost_events: u64,
+    /// The master's session now.
+    pub session: u64,
     /// A ResetFault command arrives before the next tick.
     pub fault_reset: bool,
     /// A Disengage command arrives before the next tick.
@@ -262,6 +417,8 @@ impl SlaveRig {
             period_ns,
             last_x_cmd: None,
             master_gone: false,
+            lost_events: 0,
+            session: SESSION,
             fault_reset: false,
             disengage: false,
             stats: RigStats::default(),
@@ -292,14 +449,50 @@ impl SlaveRig {
         self.log.lock().map(|l| *l).unwrap_or_default()
     }
 
+    /// Whether the master's liveliness token is gone.
+    #[must_use]
+    pub fn master_gone(&self) -> bool {
+        self.master_gone
+    }
+
+    /// The master's token goes away (a loss event) or comes back (a new master session: a
+    /// master whose token went away has ended, what comes back is a new incarnation).
+    pub fn set_master_gone(&mut self, gone: bool) {
+        if gone && !self.master_gone {
+            self.lost_events += 1;
+        } else if !gone && self.master_gone {
+            self.session = self.session.wrapping_add(1).max(1);
+        }
+        self.master_gone = gone;
+    }
+
+    /// The master's liveliness as the station's peer watch gives it.
+    #[must_use]
+    pub fn presence(&self) -> PeerPresence {
+        PeerPresence {
+            alive: !self.master_gone,
+            lost_events: self.lost_events,
+        }
+    }
+
+    /// The setpoint gate (and its session model).
+    #[must_use]
+    pub fn gate(&self) -> &SetpointGate {
+        &self.gate
+    }
+
     /// A payload arrives now (between two ticks).
     pub fn receive(&mut self, bytes: &[u8]) -> Result<(), RejectReason> {
         self.stats.offered += 1;
-        let unix_ns = self.now_unix_ns();
-        match self.gate.admit_checked(bytes, unix_ns) {
-            Ok((sp, excess)) => {
+        let rx = Reception {
+            unix_ns: self.now_unix_ns(),
+            mono_ns: self.now_mono_ns(),
+            peer: self.presence(),
+        };
+        match self.gate.admit_checked(bytes, &rx) {
+            Ok((sp, admission)) => {
                 self.stats.accepted += 1;
-                let excess = u64::try_from(excess.max(0)).unwrap_or(u64::MAX);
+                let excess = u64::try_from(admission.excess_ns.max(0)).unwrap_or(u64::MAX);
                 self.excess_max_ns = self.excess_max_ns.max(excess);
                 // The skeleton's arrivals ring: a full ring drops the newest.
                 if self.arrivals.len() < teleop::playout::CAPACITY {
@@ -343,8 +536,10 @@ impl SlaveRig {
             self.stats.released += 1;
             // The same setpoint (the same bytes) is never applied twice.
             assert!(
-                self.applied.insert((r.seq, r.value.sent_ns)),
-                "setpoint seq {} sent {} released twice",
+                self.applied
+                    .insert((r.value.session, r.seq, r.value.sent_ns)),
+                "setpoint session {:x} seq {} sent {} released twice",
+                r.value.session,
                 r.seq,
                 r.value.sent_ns
             );
@@ -398,8 +593,8 @@ pub fn setpoint_bytes(sp: &Setpoint) -> Vec<u8> {
     match protocol::encode_to_vec(&protocol::Message::Setpoint(*sp)) {
         Ok(b) => b,
         Err(_) => {
-            // Version 1 layout: header, varint seq, varint sent_ns, 4 x f64 LE, 2 x bool,
-            // varint state (protocol/tests/wire_format.rs pins it).
+            // Version 2 layout: header, varint seq, varint sent_ns, 4 x f64 LE, 2 x bool,
+            // varint state, varint session (protocol/tests/wire_format.rs pins it).
             let mut b = vec![
                 protocol::PROTOCOL_VERSION,
                 protocol::MessageKind::Setpoint.tag(),
@@ -412,6 +607,7 @@ pub fn setpoint_bytes(sp: &Setpoint) -> Vec<u8> {
             b.push(u8::from(sp.engaged));
             b.push(u8::from(sp.clutch));
             b.push(sp.master_state as u8);
+            varint(&mut b, sp.session);
             b
         }
     }
@@ -433,6 +629,11 @@ fn varint(out: &mut Vec<u8>, mut v: u64) {
 /// `fuzz/README.md`) run through [`SlaveRig`]; every joint target commanded is checked by
 /// the watched robot, every output by the rig, and nothing may panic.
 pub fn receive_target(data: &[u8]) {
+    receive_script(data);
+}
+
+/// [`receive_target`]'s run of `data`, and the rig after it (for its counts).
+pub fn receive_script(data: &[u8]) -> SlaveRig {
     use crate::bytes::Reader;
     use protocol::TeleopState;
     let mut rig = SlaveRig::new();
@@ -451,7 +652,8 @@ pub fn receive_target(data: &[u8]) {
             }
             // A stream of valid-looking setpoints, one per tick: offset from the start in
             // 0.1 mm (so up to 3.2 m: in or out of the workspace), a velocity in mm/s, a
-            // send time offset in 0.1 ms (old or in the future), `repeat` ticks of it.
+            // send time offset in 0.1 ms (old or in the future), `repeat` ticks of it; of
+            // the master's session, or (flag bit 2) of a second master's.
             1 => {
                 let flags = r.u8();
                 let dx = f64::from(r.i16()) * 1e-4;
@@ -476,6 +678,11 @@ pub fn receive_target(data: &[u8]) {
                         clutch: flags & 2 != 0,
                         master_state: TeleopState::ALL
                             [usize::from(flags >> 4) % TeleopState::ALL.len()],
+                        session: if flags & 4 != 0 {
+                            OTHER_SESSION
+                        } else {
+                            rig.session
+                        },
                     };
                     last = setpoint_bytes(&sp);
                     let _ = rig.receive(&last);
@@ -485,7 +692,8 @@ pub fn receive_target(data: &[u8]) {
                     }
                 }
             }
-            // A replay of the same bytes.
+            // A replay of the same bytes (`replayed` in the same session, `ended_session`
+            // once the master came back as a new one).
             2 => {
                 let _ = rig.receive(&last);
                 rig.tick();
@@ -518,17 +726,20 @@ pub fn receive_target(data: &[u8]) {
                     rig.tick();
                 }
             }
-            // The operator and the master's liveliness.
+            // The operator and the master's liveliness (gone: its session ends; back: a
+            // new session).
             6 => {
                 let what = r.u8();
-                rig.master_gone ^= what & 1 != 0;
+                rig.set_master_gone(rig.master_gone() ^ (what & 1 != 0));
                 rig.fault_reset = what & 2 != 0;
                 rig.disengage = what & 4 != 0;
                 rig.tick();
             }
-            // An extreme setpoint: any bit pattern for the floats, any seq and send time.
+            // An extreme setpoint: any bit pattern for the floats, any seq and send time, of
+            // the master's session, the second master's, the master's previous one (ended
+            // once it came back) or any session (0 included).
             _ => {
-                let sp = Setpoint {
+                let mut sp = Setpoint {
                     seq: r.u64(),
                     sent_ns: r.u64(),
                     position_m: [r.f64(), r.f64()],
@@ -536,6 +747,13 @@ pub fn receive_target(data: &[u8]) {
                     engaged: r.bool(),
                     clutch: r.bool(),
                     master_state: r.pick(TeleopState::ALL),
+                    session: 0,
+                };
+                sp.session = match r.u8() % 4 {
+                    0 => rig.session,
+                    1 => OTHER_SESSION,
+                    2 => rig.session.wrapping_sub(1),
+                    _ => r.u64(),
                 };
                 last = setpoint_bytes(&sp);
                 let _ = rig.receive(&last);
@@ -546,26 +764,72 @@ pub fn receive_target(data: &[u8]) {
     for _ in 0..50 {
         rig.tick();
     }
+    rig
 }
 
-/// The `slave_gate` target: payloads at receive times read from the input, through the
-/// slave's setpoint gate alone; checks what it accepts (a finite, reachable setpoint within
-/// the staleness bound) and that a rejection names the right reason.
+/// `slave_gate` frame steps that are not a time step (see [`gate_target`]).
+pub mod gate_step {
+    /// The UNIX clock steps forward by a `u64` (ns) that follows; the monotonic one does not.
+    pub const UNIX_FORWARD: u16 = 0xffff;
+    /// The UNIX clock steps back by a `u32` (ns) that follows; the monotonic one does not.
+    pub const UNIX_BACK: u16 = 0xfffe;
+    /// The master's liveliness token goes away (a loss event if it was there).
+    pub const PEER_GONE: u16 = 0xfffd;
+    /// The master's token comes back.
+    pub const PEER_BACK: u16 = 0xfffc;
+    /// The token went away and came back since the last payload (a loss event, alive).
+    pub const PEER_BLIP: u16 = 0xfffb;
+}
+
+/// The `slave_gate` target: payloads at receive times, with the master's liveliness, read
+/// from the input, through the slave's setpoint gate alone; checks what it accepts (a finite,
+/// reachable setpoint of the followed session within the staleness bound), that a rejection
+/// names the right reason and the session verdicts are [`SessionModel`]'s.
+///
+/// The input is frames `[step: u16][len: u8][len bytes]`: the step moves both clocks by
+/// `step` us (up to 65 ms), or is one of [`gate_step`] (clock steps, the master's token).
 pub fn gate_target(data: &[u8]) {
+    gate_script(data);
+}
+
+/// [`gate_target`]'s run of `data`, and the gate after it (for its counts).
+pub fn gate_script(data: &[u8]) -> SetpointGate {
     use crate::bytes::Reader;
     let mut gate = SetpointGate::default();
     let mut r = Reader::new(data);
-    let mut now_ns: u64 = UNIX_OFFSET_NS;
+    let mut unix_ns: u64 = UNIX_OFFSET_NS;
+    let mut mono_ns: u64 = MONO0_NS;
+    let mut peer = PeerPresence {
+        alive: true,
+        lost_events: 0,
+    };
     while !r.is_empty() {
-        // Time moves by up to 65 ms, or jumps (clock steps) either way.
-        let step = r.u16();
-        now_ns = match step {
-            0xffff => now_ns.wrapping_add(r.u64()),
-            0xfffe => now_ns.wrapping_sub(u64::from(r.u32())),
-            s => now_ns.wrapping_add(u64::from(s) * 1_000),
-        };
+        match r.u16() {
+            gate_step::UNIX_FORWARD => unix_ns = unix_ns.wrapping_add(r.u64()),
+            gate_step::UNIX_BACK => unix_ns = unix_ns.wrapping_sub(u64::from(r.u32())),
+            gate_step::PEER_GONE => {
+                peer.lost_events += u64::from(peer.alive);
+                peer.alive = false;
+            }
+            gate_step::PEER_BACK => peer.alive = true,
+            gate_step::PEER_BLIP => {
+                peer.lost_events += 1;
+                peer.alive = true;
+            }
+            s => {
+                let us = u64::from(s) * 1_000;
+                unix_ns = unix_ns.wrapping_add(us);
+                mono_ns = mono_ns.saturating_add(us);
+            }
+        }
         let n = usize::from(r.u8());
         let payload = r.take(n);
-        let _ = gate.admit_checked(payload, now_ns);
+        let rx = Reception {
+            unix_ns,
+            mono_ns,
+            peer,
+        };
+        let _ = gate.admit_checked(payload, &rx);
     }
+    gate
 }

@@ -4,10 +4,10 @@
 use std::fmt::Debug;
 
 use protocol::{
-    DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, HEADER_LEN, Heartbeat,
-    JointCommand, JointVec, LinkHealth, LinkTraffic, MAX_MESSAGE_LEN, Message, MessageKind,
-    NullSpaceLaw, OperatorCommand, PROTOCOL_VERSION, Payload, Setpoint, SlaveState, Spd2,
-    StationRole, TeleopState, decode, decode_as, encode, encode_to_vec,
+    Command, DecodeError, DeviceJointState, DeviceTorque, EncodeError, FaultReason, HEADER_LEN,
+    Heartbeat, JointCommand, JointVec, LinkHealth, LinkTraffic, MAX_MESSAGE_LEN, Message,
+    MessageKind, NullSpaceLaw, OperatorCommand, PROTOCOL_VERSION, Payload, Setpoint, SlaveState,
+    Spd2, StationRole, TeleopState, decode, decode_as, encode, encode_to_vec,
 };
 
 use crate::bytes::Reader;
@@ -150,10 +150,28 @@ pub fn check_accepted(data: &[u8], m: &Message) {
         Err(DecodeError::TrailingBytes { kind, extra: 1 }) => assert_eq!(kind, m.kind()),
         other => panic!("one trailing byte gave {other:?}"),
     }
-    // The accessors agree with the body.
+    // The accessors agree with the body (since version 2 every kind, operator commands
+    // included, carries a seq and a send time).
+    let (seq, sent_ns) = seq_and_sent(m);
+    assert_eq!(
+        (m.seq(), m.sent_ns()),
+        (Some(seq), Some(sent_ns)),
+        "accessors"
+    );
+}
+
+/// The `seq` and `sent_ns` fields of `m`'s body, read field by field.
+fn seq_and_sent(m: &Message) -> (u64, u64) {
     match m {
-        Message::OperatorCommand(_) => assert_eq!((m.seq(), m.sent_ns()), (None, None)),
-        _ => assert!(m.seq().is_some() && m.sent_ns().is_some()),
+        Message::Setpoint(b) => (b.seq, b.sent_ns),
+        Message::SlaveState(b) => (b.seq, b.sent_ns),
+        Message::Heartbeat(b) => (b.seq, b.sent_ns),
+        Message::OperatorCommand(b) => (b.seq, b.sent_ns),
+        Message::DeviceJointState(b) => (b.seq, b.sent_ns),
+        Message::DeviceTorque(b) => (b.seq, b.sent_ns),
+        Message::LinkHealth(b) => (b.seq, b.sent_ns),
+        Message::JointCommand(b) => (b.seq, b.sent_ns),
+        Message::LinkTraffic(b) => (b.seq, b.sent_ns),
     }
 }
 
@@ -214,7 +232,7 @@ pub fn decode_target(data: &[u8]) {
     decode_as_agrees::<Setpoint>(data, &whole);
     decode_as_agrees::<SlaveState>(data, &whole);
     decode_as_agrees::<Heartbeat>(data, &whole);
-    decode_as_agrees::<OperatorCommand>(data, &whole);
+    decode_as_agrees::<Command>(data, &whole);
     decode_as_agrees::<DeviceJointState>(data, &whole);
     decode_as_agrees::<DeviceTorque>(data, &whole);
     decode_as_agrees::<LinkHealth>(data, &whole);
@@ -325,6 +343,7 @@ pub fn message_from(r: &mut Reader<'_>) -> Message {
             engaged: r.bool(),
             clutch: r.bool(),
             master_state: r.pick(TeleopState::ALL),
+            session: r.u64(),
         }),
         MessageKind::SlaveState => Message::SlaveState(SlaveState {
             seq: r.u64(),
@@ -336,6 +355,8 @@ pub fn message_from(r: &mut Reader<'_>) -> Message {
             state: r.pick(TeleopState::ALL),
             last_applied_setpoint_seq: r.u64(),
             fault: r.option(FaultReason::ALL),
+            session: r.u64(),
+            master_session: r.u64(),
         }),
         MessageKind::Heartbeat => Message::Heartbeat(Heartbeat {
             role: r.pick(StationRole::ALL),
@@ -344,14 +365,18 @@ pub fn message_from(r: &mut Reader<'_>) -> Message {
             state: r.pick(TeleopState::ALL),
             fault: r.option(FaultReason::ALL),
         }),
-        MessageKind::OperatorCommand => Message::OperatorCommand(match r.u8() % 6 {
-            0 => OperatorCommand::Engage,
-            1 => OperatorCommand::Disengage,
-            2 => OperatorCommand::ClutchPress,
-            3 => OperatorCommand::ClutchRelease,
-            4 => OperatorCommand::ResetFault,
-            _ => OperatorCommand::SetNullSpaceLaw(r.pick(NullSpaceLaw::ALL)),
-        }),
+        MessageKind::OperatorCommand => {
+            let (session, seq, sent_ns) = (r.u64(), r.u64(), r.u64());
+            let command = match r.u8() % 6 {
+                0 => OperatorCommand::Engage,
+                1 => OperatorCommand::Disengage,
+                2 => OperatorCommand::ClutchPress,
+                3 => OperatorCommand::ClutchRelease,
+                4 => OperatorCommand::ResetFault,
+                _ => OperatorCommand::SetNullSpaceLaw(r.pick(NullSpaceLaw::ALL)),
+            };
+            Message::OperatorCommand(Command::new(session, seq, sent_ns, command))
+        }
         MessageKind::DeviceJointState => Message::DeviceJointState(DeviceJointState {
             seq: r.u64(),
             sent_ns: r.u64(),
