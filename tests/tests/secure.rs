@@ -75,6 +75,16 @@ impl SecureRig {
         Ok(s)
     }
 
+    /// The master on the rig's secure profile, for `duration` s (auto-engaging on the W task).
+    fn start_master(&self, duration: f64) -> Result<Station> {
+        Station::start(
+            "master-station",
+            "master",
+            &self.station_args(Role::Master, duration),
+            self.path(),
+        )
+    }
+
     /// A zenoh configuration that dials only the slave, from `role`'s file, and fails to open
     /// if that session cannot be made (instead of retrying in the background).
     fn dialer(&self, role: Role) -> Result<zenoh::Config> {
@@ -192,12 +202,7 @@ fn the_secure_pair_engages_over_quic_with_mutual_tls() -> Result<()> {
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(8.0)?;
-    let mut master = Station::start(
-        "master-station",
-        "master",
-        &r.station_args(Role::Master, 6.0),
-        r.path(),
-    )?;
+    let mut master = r.start_master(6.0)?;
     let ok_m = master.wait(Duration::from_secs(60))?;
     let ok_s = slave.wait(Duration::from_secs(60))?;
     if !(ok_m && ok_s) {
@@ -411,12 +416,7 @@ fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
     let _serial = serial();
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(16.0)?;
-    let mut master = Station::start(
-        "master-station",
-        "master",
-        &r.station_args(Role::Master, 13.0),
-        r.path(),
-    )?;
+    let mut master = r.start_master(13.0)?;
     std::thread::sleep(Duration::from_secs(3));
     let report = integration_tests::flood(&args(&[
         "--config",

@@ -38,6 +38,20 @@ fn wait_enabled(mon: &Monitor) -> Result<f64> {
     })
 }
 
+/// The master session the slave follows now, as its newest state says (never none while
+/// ENABLED).
+fn followed(mon: &Monitor) -> Result<u64> {
+    let session = mon
+        .states()
+        .last()
+        .map(|(_, st)| st.master_session)
+        .context("no slave state")?;
+    if session == 0 {
+        bail!("the slave follows no master session while enabled");
+    }
+    Ok(session)
+}
+
 fn unix_ns() -> Result<u64> {
     Ok(u64::try_from(
         SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos(),
@@ -204,14 +218,7 @@ fn a_second_master_on_the_rig_is_refused() -> Result<()> {
         let ports = Ports::free()?;
         let (mut s, mut m1, mon) = pair(dir, ports, &[])?;
         wait_enabled(&mon)?;
-        let first = mon
-            .states()
-            .last()
-            .map(|(_, st)| st.master_session)
-            .context("no slave state")?;
-        if first == 0 {
-            bail!("the slave follows no master session while enabled");
-        }
+        let first = followed(&mon)?;
         let t2 = mon.now();
         let mut m2 = start_master(dir, ports.slave, CAP_S, "master2", &[])?;
         // The second master says it is refused (the monitor is not linked to it: its log).
@@ -324,11 +331,7 @@ fn a_flood_on_the_plain_profile_is_rejected_and_never_followed() -> Result<()> {
         let ports = Ports::free()?;
         let (mut s, mut m, mon) = pair(dir, ports, &[])?;
         wait_enabled(&mon)?;
-        let real = mon
-            .states()
-            .last()
-            .map(|(_, st)| st.master_session)
-            .context("no slave state")?;
+        let real = followed(&mon)?;
         let t_flood = mon.now();
         let mut a = ports.connect_args();
         a.extend(integration_tests::args(&[
