@@ -288,7 +288,9 @@ impl<const N: usize> MasterCore<N> {
         if input.slave_is_new {
             if let Some(st) = &input.slave {
                 self.link.feed(input.slave_arrival_s, st.seq, st.sent_ns);
-                session_event = self.session.observe(st.master_session, input.now_s);
+                session_event = self
+                    .session
+                    .observe(st.master_session, st.session, input.now_s);
             }
         }
         self.link

@@ -23,9 +23,9 @@
 //! keeps the slave.
 //!
 //! The master learns what the slave follows from `SlaveState::master_session`
-//! ([`MasterSession`]): its own id (acknowledged), none after that (the slave let it go: a
-//! new session is started at once; none for [`RENEW_AFTER_S`] before it was ever followed,
-//! likewise), or another id for [`REFUSE_AFTER_S`] (another master drives the
+//! ([`MasterSession`]): its own id (acknowledged), none after that from the same slave
+//! session (the slave let it go: a new session is started at once; none for
+//! [`RENEW_AFTER_S`] from a slave that never followed it, e.g. a restarted one, likewise), or another id for [`REFUSE_AFTER_S`] (another master drives the
 //! slave: this one is refused, a named fault).
 //!
 //! Operator commands carry their console's session and a sequence number;
@@ -308,7 +308,8 @@ pub enum SessionEvent {
 pub struct MasterSession {
     ids: SessionIds,
     id: u64,
-    acknowledged: bool,
+    /// The slave session that followed this session, if one did.
+    acknowledged_by: Option<u64>,
     none_since_s: Option<f64>,
     foreign_since_s: Option<f64>,
     refused_by: Option<u64>,
@@ -323,7 +324,7 @@ impl MasterSession {
         Self {
             ids,
             id,
-            acknowledged: false,
+            acknowledged_by: None,
             none_since_s: None,
             foreign_since_s: None,
             refused_by: None,
@@ -349,8 +350,9 @@ impl MasterSession {
         self.renewals
     }
 
-    /// A fresh slave state at `now_s` reports that the slave follows `reported` (0: none).
-    pub fn observe(&mut self, reported: u64, now_s: f64) -> Option<SessionEvent> {
+    /// A fresh slave state of slave session `slave` at `now_s` reports that the slave follows
+    /// `reported` (0: none).
+    pub fn observe(&mut self, reported: u64, slave: u64, now_s: f64) -> Option<SessionEvent> {
         let was_refused = self.refused_by.is_some();
         if reported == self.id {
             self.none_since_s = None;
@@ -359,21 +361,22 @@ impl MasterSession {
             if was_refused {
                 return Some(SessionEvent::Cleared);
             }
-            let first = !self.acknowledged;
-            self.acknowledged = true;
+            let first = self.acknowledged_by != Some(slave);
+            self.acknowledged_by = Some(slave);
             return first.then_some(SessionEvent::Acknowledged(reported));
         }
         if reported == 0 {
             self.foreign_since_s = None;
             self.refused_by = None;
             let since = *self.none_since_s.get_or_insert(now_s);
-            // Let go after following this session: at once. Never followed yet (its first
-            // setpoints may still be on the way): after a while.
-            if self.acknowledged || now_s - since >= RENEW_AFTER_S {
+            // Let go by the slave that followed this session: at once. Not followed yet by
+            // this slave (a new one, or this session's first setpoints still on the way):
+            // after a while.
+            if self.acknowledged_by == Some(slave) || now_s - since >= RENEW_AFTER_S {
                 let old = self.id;
                 self.id = self.ids.next_id();
                 self.renewals += 1;
-                self.acknowledged = false;
+                self.acknowledged_by = None;
                 self.none_since_s = None;
                 return Some(SessionEvent::Renewed { old, new: self.id });
             }
@@ -577,13 +580,17 @@ mod tests {
 
     #[test]
     fn the_master_is_acknowledged_renews_when_let_go_and_is_refused_by_another() {
+        const SLAVE: u64 = 5;
         let mut m = MasterSession::new(SessionIds::seeded(1));
         let id = m.id();
-        assert_eq!(m.observe(0, 0.0), None);
-        assert_eq!(m.observe(id, 0.1), Some(SessionEvent::Acknowledged(id)));
-        assert_eq!(m.observe(id, 0.2), None);
-        // Let go after being followed: a new session at once.
-        let ev = m.observe(0, 1.0);
+        assert_eq!(m.observe(0, SLAVE, 0.0), None);
+        assert_eq!(
+            m.observe(id, SLAVE, 0.1),
+            Some(SessionEvent::Acknowledged(id))
+        );
+        assert_eq!(m.observe(id, SLAVE, 0.2), None);
+        // Let go by the slave that followed it: a new session at once.
+        let ev = m.observe(0, SLAVE, 1.0);
         assert!(
             matches!(ev, Some(SessionEvent::Renewed { old, new }) if old == id && new != id),
             "{ev:?}"
@@ -591,26 +598,37 @@ mod tests {
         assert_eq!(m.renewals(), 1);
         // Never followed: a new one after RENEW_AFTER_S only.
         let id = m.id();
-        assert_eq!(m.observe(0, 1.1), None);
-        assert_eq!(m.observe(0, 1.1 + RENEW_AFTER_S * 0.9), None);
-        let ev = m.observe(0, 1.1 + RENEW_AFTER_S);
+        assert_eq!(m.observe(0, SLAVE, 1.1), None);
+        assert_eq!(m.observe(0, SLAVE, 1.1 + RENEW_AFTER_S * 0.9), None);
+        let ev = m.observe(0, SLAVE, 1.1 + RENEW_AFTER_S);
         assert!(
             matches!(ev, Some(SessionEvent::Renewed { old, .. }) if old == id),
             "{ev:?}"
         );
         let id = m.id();
-        assert_eq!(m.observe(id, 1.7), Some(SessionEvent::Acknowledged(id)));
+        assert_eq!(
+            m.observe(id, SLAVE, 1.7),
+            Some(SessionEvent::Acknowledged(id))
+        );
+        // A restarted slave (another slave session) follows nothing yet: not a let-go, the
+        // session is kept while its setpoints bind the new slave.
+        assert_eq!(m.observe(0, SLAVE + 1, 1.8), None);
+        assert_eq!(
+            m.observe(id, SLAVE + 1, 1.81),
+            Some(SessionEvent::Acknowledged(id))
+        );
+        assert_eq!(m.id(), id);
         // Another master's session: refused after REFUSE_AFTER_S, not before.
-        assert_eq!(m.observe(42, 2.0), None);
-        assert_eq!(m.observe(42, 2.0 + REFUSE_AFTER_S * 0.9), None);
+        assert_eq!(m.observe(42, SLAVE + 1, 2.0), None);
+        assert_eq!(m.observe(42, SLAVE + 1, 2.0 + REFUSE_AFTER_S * 0.9), None);
         assert_eq!(m.refused_by(), None);
         assert_eq!(
-            m.observe(42, 2.0 + REFUSE_AFTER_S),
+            m.observe(42, SLAVE + 1, 2.0 + REFUSE_AFTER_S),
             Some(SessionEvent::Refused { by: 42 })
         );
-        assert_eq!(m.observe(42, 9.0), None);
+        assert_eq!(m.observe(42, SLAVE + 1, 9.0), None);
         assert_eq!(m.refused_by(), Some(42));
-        assert_eq!(m.observe(id, 9.1), Some(SessionEvent::Cleared));
+        assert_eq!(m.observe(id, SLAVE + 1, 9.1), Some(SessionEvent::Cleared));
         assert_eq!(m.refused_by(), None);
     }
 
