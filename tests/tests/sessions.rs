@@ -174,9 +174,18 @@ fn replayed_setpoints_move_nothing_before_and_after_the_master_is_lost() -> Resu
         );
         // Moved nothing: the slave went ENABLED -> HOLD when the master stopped and never
         // left HOLD (no re-alignment, no re-engagement) while the replays came.
+        // (Judged on the slave's states after the stop: a host stall may HOLD it earlier.)
         let tr = transitions(&ss);
-        let after_hold: Vec<_> = tr.iter().skip_while(|t| t.1 != "hold").skip(1).collect();
-        assert!(after_hold.is_empty(), "{tr:?}\n{diag}");
+        let after_stop: Vec<TeleopState> = states
+            .iter()
+            .filter(|(t, _)| *t > t_gone)
+            .map(|(_, st)| st.state)
+            .skip_while(|st| *st != TeleopState::Hold)
+            .collect();
+        assert!(
+            !after_stop.is_empty() && after_stop.iter().all(|st| *st == TeleopState::Hold),
+            "{tr:?}\n{diag}"
+        );
         assert_eq!(ss["final_state"], "hold", "{diag}");
         // While held, the slave stayed where it was (its states from the replays on).
         let held: Vec<[f64; 2]> = states
