@@ -187,7 +187,6 @@ pub struct Input<T: Copy + Send> {
 /// Whether the peer station's liveliness token is there, and how often it went away.
 #[derive(Debug, Clone, Default)]
 pub struct PeerWatch {
-    gone: Arc<AtomicBool>,
     alive: Arc<AtomicBool>,
     lost: Arc<AtomicU64>,
 }
@@ -203,10 +202,12 @@ impl PeerWatch {
         }
     }
 
-    /// Whether the peer's token is gone (lock-free, for the control thread).
+    /// Whether the peer's token is gone: it went away and has not come back (lock-free, for
+    /// the control thread; a peer never seen yet is not gone).
     #[must_use]
     pub fn is_gone(&self) -> bool {
-        self.gone.load(Ordering::Relaxed)
+        let p = self.presence();
+        p.lost_events > 0 && !p.alive
     }
 
     /// Times the token went away.
@@ -773,7 +774,7 @@ impl Station {
             .map_err(StationError::with("declaring the liveliness token"))?;
         self.keep.push(Box::new(token));
         let watch = PeerWatch::default();
-        let (gone, lost) = (Arc::clone(&watch.gone), Arc::clone(&watch.lost));
+        let lost = Arc::clone(&watch.lost);
         let alive = Arc::clone(&watch.alive);
         let peer = peer_of(self.role);
         let peer_key = keys::alive(&self.rig, peer);
@@ -799,7 +800,6 @@ impl Station {
                         tracing::info!("{text}");
                     }
                 }
-                gone.store(is_lost, Ordering::Relaxed);
             })
             // Tokens declared before this subscriber count too (a peer that started first).
             .history(true)

@@ -409,12 +409,6 @@ impl SetpointGate {
         self.session.bound()
     }
 
-    /// Ends the followed session if the master's token went away (see
-    /// [`SessionGate::note_presence`]).
-    pub fn note_presence(&mut self, peer: PeerPresence) {
-        self.session.note_presence(peer);
-    }
-
     /// Times the staleness filter took a new floor (a step of the delay) so far.
     #[must_use]
     pub fn rebaselines(&self) -> u64 {

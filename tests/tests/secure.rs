@@ -85,6 +85,23 @@ impl SecureRig {
         )
     }
 
+    /// Waits for `master` and `slave` to end their runs; their summaries (slave, master).
+    fn finish(
+        &self,
+        master: &mut Station,
+        slave: &mut Station,
+    ) -> Result<(serde_json::Value, serde_json::Value)> {
+        let ok_m = master.wait(Duration::from_secs(60))?;
+        let ok_s = slave.wait(Duration::from_secs(60))?;
+        if !(ok_m && ok_s) {
+            bail!("a station failed\n{}\n{}", master.logs(), slave.logs());
+        }
+        Ok((
+            read_json(&self.path().join("slave.json"))?,
+            read_json(&self.path().join("master.json"))?,
+        ))
+    }
+
     /// A zenoh configuration that dials only the slave, from `role`'s file, and fails to open
     /// if that session cannot be made (instead of retrying in the background).
     fn dialer(&self, role: Role) -> Result<zenoh::Config> {
@@ -203,13 +220,7 @@ fn the_secure_pair_engages_over_quic_with_mutual_tls() -> Result<()> {
     let r = SecureRig::new()?;
     let mut slave = r.start_slave(8.0)?;
     let mut master = r.start_master(6.0)?;
-    let ok_m = master.wait(Duration::from_secs(60))?;
-    let ok_s = slave.wait(Duration::from_secs(60))?;
-    if !(ok_m && ok_s) {
-        bail!("a station failed\n{}\n{}", master.logs(), slave.logs());
-    }
-    let s = read_json(&r.path().join("slave.json"))?;
-    let m = read_json(&r.path().join("master.json"))?;
+    let (s, m) = r.finish(&mut master, &mut slave)?;
     let enabled = transitions(&s).iter().any(|t| t.1 == "enabled");
     if !enabled {
         bail!(
@@ -434,13 +445,7 @@ fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
         "--rate",
         &integration_tests::flood_rate().to_string(),
     ]))?;
-    let ok_m = master.wait(Duration::from_secs(60))?;
-    let ok_s = slave.wait(Duration::from_secs(60))?;
-    if !(ok_m && ok_s) {
-        bail!("a station failed\n{}\n{}", master.logs(), slave.logs());
-    }
-    let s = read_json(&r.path().join("slave.json"))?;
-    let m = read_json(&r.path().join("master.json"))?;
+    let (s, m) = r.finish(&mut master, &mut slave)?;
     let puts = report["puts"].as_u64().unwrap_or(0);
     let (rx_s, tx_m) = (
         s["link"]["rx"].as_u64().unwrap_or(0),
