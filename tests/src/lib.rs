@@ -475,8 +475,22 @@ pub fn args(a: &[&str]) -> Vec<String> {
 
 /// Runs `teleop-bench flood` with `args` (a hostile peer flooding a rig's keys, issue 10) to
 /// its end; returns its report (what it put).
+///
+/// With `TELEOP_FLOOD_CPUS` set (a `taskset -c` list, e.g. `1`) the flooder runs on those
+/// CPUs only: run the test itself under `taskset -c` the others, and the flooder's own CPU
+/// work stays off the stations' cores, standing in for a flooder on another machine
+/// (`docs/bench/2026-12-23-flood-apart.md`).
 pub fn flood(args: &[String]) -> Result<serde_json::Value> {
-    let out = std::process::Command::new(bin("teleop-bench")?)
+    let flooder = bin("teleop-bench")?;
+    let mut cmd = match std::env::var("TELEOP_FLOOD_CPUS") {
+        Ok(cpus) if !cpus.is_empty() => {
+            let mut c = Command::new("taskset");
+            c.arg("-c").arg(cpus).arg(flooder);
+            c
+        }
+        _ => Command::new(flooder),
+    };
+    let out = cmd
         .arg("flood")
         .args(args)
         .output()
@@ -499,4 +513,47 @@ pub fn flood_rate() -> u32 {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(0)
+}
+
+/// What the flood tests add to both stations' station configs: `[rt] fifo_priority = N` with
+/// `TELEOP_FLOOD_RT_FIFO=N` (the control threads on SCHED_FIFO, as a lab deployment runs
+/// them; needs root or RLIMIT_RTPRIO), nothing without it.
+#[must_use]
+pub fn flood_station_toml() -> String {
+    std::env::var("TELEOP_FLOOD_RT_FIFO")
+        .ok()
+        .and_then(|v| v.parse::<u8>().ok())
+        .map_or_else(String::new, |p| format!("\n[rt]\nfifo_priority = {p}\n"))
+}
+
+/// Appends one JSON line of what a flood test measured to the file `TELEOP_FLOOD_RECORD`
+/// names, if set (the flood matrix script, `scripts/flood-matrix.sh`, reads them): the
+/// profile, the flood's report, and the slave's and master's summaries.
+pub fn record_flood(
+    profile: &str,
+    report: &serde_json::Value,
+    slave: &serde_json::Value,
+    master: &serde_json::Value,
+) -> Result<()> {
+    let Ok(path) = std::env::var("TELEOP_FLOOD_RECORD") else {
+        return Ok(());
+    };
+    let line = serde_json::json!({
+        "profile": profile,
+        "rate": flood_rate(),
+        "cpus": std::env::var("TELEOP_FLOOD_CPUS").unwrap_or_default(),
+        "rt_fifo": std::env::var("TELEOP_FLOOD_RT_FIFO").unwrap_or_default(),
+        "tag": std::env::var("TELEOP_FLOOD_TAG").unwrap_or_default(),
+        "flood": report,
+        "slave": slave,
+        "master": master,
+    });
+    use std::io::Write as _;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {path}"))?;
+    writeln!(f, "{line}").with_context(|| format!("writing {path}"))?;
+    Ok(())
 }

@@ -67,7 +67,13 @@ impl SecureRig {
     }
 
     fn start_slave(&self, duration: f64) -> Result<Station> {
-        let cfg = write_file(self.path(), "slave.toml", SLAVE_NEAR_START_TOML)?;
+        self.start_slave_with(duration, "")
+    }
+
+    /// The slave, its station config `SLAVE_NEAR_START_TOML` and `more`.
+    fn start_slave_with(&self, duration: f64, more: &str) -> Result<Station> {
+        let toml = format!("{SLAVE_NEAR_START_TOML}{more}");
+        let cfg = write_file(self.path(), "slave.toml", &toml)?;
         let mut a = self.station_args(Role::Slave, duration);
         a.extend(args(&["--station-config", &cfg.display().to_string()]));
         let mut s = Station::start("slave-station", "slave", &a, self.path())?;
@@ -77,12 +83,17 @@ impl SecureRig {
 
     /// The master on the rig's secure profile, for `duration` s (auto-engaging on the W task).
     fn start_master(&self, duration: f64) -> Result<Station> {
-        Station::start(
-            "master-station",
-            "master",
-            &self.station_args(Role::Master, duration),
-            self.path(),
-        )
+        self.start_master_with(duration, "")
+    }
+
+    /// The master, with `toml` as its station config if not empty.
+    fn start_master_with(&self, duration: f64, toml: &str) -> Result<Station> {
+        let mut a = self.station_args(Role::Master, duration);
+        if !toml.is_empty() {
+            let cfg = write_file(self.path(), "master.toml", toml)?;
+            a.extend(args(&["--station-config", &cfg.display().to_string()]));
+        }
+        Station::start("master-station", "master", &a, self.path())
     }
 
     /// Waits for `master` and `slave` to end their runs; their summaries (slave, master).
@@ -426,8 +437,9 @@ fn the_same_setpoints_with_the_masters_certificate_arrive() -> Result<()> {
 fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
     let _serial = serial();
     let r = SecureRig::new()?;
-    let mut slave = r.start_slave(16.0)?;
-    let mut master = r.start_master(13.0)?;
+    let rt = integration_tests::flood_station_toml();
+    let mut slave = r.start_slave_with(16.0, &rt)?;
+    let mut master = r.start_master_with(13.0, &rt)?;
     std::thread::sleep(Duration::from_secs(3));
     let report = integration_tests::flood(&args(&[
         "--config",
@@ -446,6 +458,7 @@ fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
         &integration_tests::flood_rate().to_string(),
     ]))?;
     let (s, m) = r.finish(&mut master, &mut slave)?;
+    integration_tests::record_flood("secure", &report, &s, &m)?;
     let puts = report["puts"].as_u64().unwrap_or(0);
     let (rx_s, tx_m) = (
         s["link"]["rx"].as_u64().unwrap_or(0),

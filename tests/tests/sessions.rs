@@ -14,7 +14,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::{Context, Result, bail};
 use integration_tests::{
     CAP_S, Monitor, Ports, SLAVE_NEAR_START_TOML, STOP, Station, WAIT, diagnose, diagnosed,
-    read_json, serial, start_master, start_pair, station_line, stop_all, transitions,
+    read_json, serial, start_master, start_pair, station_line, stop_all, transitions, write_file,
 };
 use protocol::{
     Command, Message, NullSpaceLaw, OperatorCommand, Setpoint, TeleopState, encode_to_vec, keys,
@@ -338,7 +338,19 @@ fn a_flood_on_the_plain_profile_is_rejected_and_never_followed() -> Result<()> {
     let dir = tempfile::tempdir()?;
     diagnosed(dir.path(), |dir| {
         let ports = Ports::free()?;
-        let (mut s, mut m, mon) = pair(dir, ports, &[])?;
+        let rt = integration_tests::flood_station_toml();
+        let (mut s, mut m, mon) = if rt.is_empty() {
+            pair(dir, ports, &[])?
+        } else {
+            let slave_toml = format!("{SLAVE_NEAR_START_TOML}{rt}");
+            let master_toml = write_file(dir, "master.toml", &rt)?.display().to_string();
+            start_pair(
+                dir,
+                ports,
+                (&slave_toml, &[]),
+                ("master", &["--station-config", &master_toml]),
+            )?
+        };
         wait_enabled(&mon)?;
         let real = followed(&mon)?;
         let t_flood = mon.now();
@@ -358,6 +370,7 @@ fn a_flood_on_the_plain_profile_is_rejected_and_never_followed() -> Result<()> {
         stop_all(&mut [&mut m, &mut s])?;
         let ss = read_json(&dir.join("slave.json"))?;
         let ms = read_json(&dir.join("master.json"))?;
+        integration_tests::record_flood("plain", &report, &ss, &ms)?;
         let diag = diagnose(dir);
         println!("{}", station_line(dir));
         println!(
