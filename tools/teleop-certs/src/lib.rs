@@ -30,7 +30,7 @@ pub use crate::init::{
     DEFAULT_DAYS, DEFAULT_MASTER_ENDPOINT, DEFAULT_SLAVE_ENDPOINT, InitOptions, InitReport, init,
 };
 pub use crate::pki::{CertificateAuthority, DEFAULT_SANS, IssuedCert, LeafSpec, Validity};
-pub use crate::profile::{MAX_MESSAGE_SIZE, PathStyle, ProfileFiles, QuicEndpoint};
+pub use crate::profile::{FIFO_PRIORITY, MAX_MESSAGE_SIZE, PathStyle, ProfileFiles, QuicEndpoint};
 pub use crate::role::{
     Permissions, Role, UnknownRole, ca_common_name, common_name, liveliness_key,
 };

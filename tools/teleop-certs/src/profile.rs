@@ -19,6 +19,12 @@ use crate::{Error, access_control};
 /// and liveliness included. 4096 is 16 times the payload bound, 8 times that estimate.
 pub const MAX_MESSAGE_SIZE: usize = 16 * protocol::MAX_MESSAGE_LEN;
 
+/// `[rt] fifo_priority` of the generated station configs: the control threads on SCHED_FIFO,
+/// above every thread of zenoh and the host's own at normal priority. Measured: with it, a
+/// flood at full speed from the same 2-core host leaves the slave's loop lateness p99 where
+/// it was without a flood (`docs/bench/2026-12-23-flood-apart.md`).
+pub const FIFO_PRIORITY: u8 = 80;
+
 /// How the configuration files name the certificate and key files.
 ///
 /// Zenoh opens them as given (the loader of `zenoh-link-commons` 1.10.2 `src/quic/utils.rs`,
@@ -424,7 +430,14 @@ impl Profile<'_> {
              # The station config has no field for a zenoh config file: pass the QUIC/TLS and access-control\n\
              # settings with --config:\n\
              #   {binary} --station-config {this_q} --config {zenoh_q}\n\
-             rig = {rig_toml}\n{external}",
+             rig = {rig_toml}\n{external}\n\
+             [rt]\n\
+             # The control thread on SCHED_FIFO priority 80 (of 1..=99), as a lab deployment runs it: so\n\
+             # it keeps its 1 kHz timing while the host is busy, a flood of the rig's keys included\n\
+             # (docs/bench/2026-12-23-flood-apart.md). Needs root, CAP_SYS_NICE or RLIMIT_RTPRIO >= 80;\n\
+             # refused, the station logs `WARN real-time setting refused` and runs on normal\n\
+             # scheduling. Delete the line for normal scheduling.\n\
+             fifo_priority = {FIFO_PRIORITY}\n",
             rig = self.rig.as_str(),
             version = env!("CARGO_PKG_VERSION"),
             this_q = crate::files::shell_word(&this),

@@ -524,8 +524,15 @@ fn station_snippets_set_the_rig_and_nothing_the_stations_do_not_know() {
     for role in [Role::Master, Role::Slave] {
         let text = std::fs::read_to_string(files.station_config(role)).expect("read");
         let table: toml::Table = toml::from_str(&text).expect("toml");
-        assert_eq!(table.len(), 1, "{text}");
+        assert_eq!(table.len(), 2, "{text}");
         assert_eq!(table["rig"].as_str(), Some(rig));
+        // The control thread on SCHED_FIFO, in the stations' own `[rt]` settings.
+        let rt: station_runtime::rt::RtSettings = table["rt"]
+            .clone()
+            .try_into()
+            .expect("the stations' [rt] settings");
+        assert_eq!(rt.fifo_priority, Some(teleop_certs::FIFO_PRIORITY));
+        assert!(rt.cpus.is_empty() && !rt.lock_memory, "{rt:?}");
         assert!(text.contains(&format!("--config {}", files.zenoh_config(role).display())));
         // The ACL of a rig name with quotes still parses.
         zenoh::Config::from_file(files.zenoh_config(role)).expect("parse");
