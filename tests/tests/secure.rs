@@ -499,3 +499,49 @@ fn a_flood_from_an_authenticated_rogue_peer_is_not_delivered() -> Result<()> {
     assert!(!tr.iter().any(|t| t.1 == "fault"), "{tr:?}");
     Ok(())
 }
+
+/// Masters come and go on the secure profile (and an operator console opens and closes its
+/// session between them): each new master engages the slave, and no zenoh task panics on
+/// closing a QUIC link. Zenoh 1.10.2 panics (`handle should be set`, `zenoh-link-commons`
+/// `src/tls.rs`) when a link is closed twice and `close_link_on_expiration` is on, which
+/// `teleop-certs` therefore leaves off.
+#[test]
+fn masters_that_come_and_go_re_engage_the_slave_and_no_link_close_panics() -> Result<()> {
+    let _serial = serial();
+    let r = SecureRig::new()?;
+    let lives = 3;
+    let mut slave = r.start_slave(integration_tests::CAP_S)?;
+    let rt = runtime()?;
+    let mut logs = String::new();
+    for life in 0..lives {
+        let mut master = r.start_master(5.0)?;
+        if !master.wait(Duration::from_secs(60))? {
+            bail!("master life {life} failed\n{}", master.logs());
+        }
+        let m = read_json(&r.path().join("master.json"))?;
+        let engaged = transitions(&m).iter().any(|t| t.1 == "enabled");
+        logs.push_str(&master.logs());
+        if !engaged {
+            bail!("master life {life} never engaged\n{logs}\n{}", slave.logs());
+        }
+        // A console with the operator's certificate dials the slave and hangs up.
+        if !opens(&rt, r.dialer(Role::Operator)?) {
+            bail!("the operator's session did not open\n{}", slave.logs());
+        }
+    }
+    if !slave.stop(integration_tests::STOP)? {
+        bail!("the slave failed\n{}", slave.logs());
+    }
+    logs.push_str(&slave.logs());
+    let s = read_json(&r.path().join("slave.json"))?;
+    let tr = transitions(&s);
+    let enabled = tr.iter().filter(|t| t.1 == "enabled").count();
+    println!("slave transitions {tr:?}");
+    assert!(
+        enabled >= lives,
+        "{enabled} of {lives} masters engaged: {tr:?}"
+    );
+    assert!(!tr.iter().any(|t| t.1 == "fault"), "{tr:?}");
+    assert!(!logs.contains("panicked"), "a thread panicked\n{logs}");
+    Ok(())
+}

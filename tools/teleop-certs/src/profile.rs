@@ -316,8 +316,12 @@ impl Profile<'_> {
             Entry::new("verify_name_on_connect", json!(true)).comment(
                 "The certificate of the peer dialled must be valid for the host dialled (its SANs).",
             ),
-            Entry::new("close_link_on_expiration", json!(true))
-                .comment("Close a link when the remote certificate expires."),
+            Entry::new("close_link_on_expiration", json!(false)).comment(
+                "Off: with it on, zenoh 1.10.2 panics a link task (`handle should be set`,\n\
+                 zenoh-link-commons src/tls.rs) whenever a QUIC link is closed twice, as when a peer\n\
+                 leaves. An expired certificate is still refused at every handshake; a link made\n\
+                 before the expiry stays up until it closes: rotate before then (SECURITY.md).",
+            ),
         ];
         let body = vec![
             Entry::new("mode", json!("peer")),

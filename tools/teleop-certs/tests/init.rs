@@ -279,6 +279,9 @@ fn every_zenoh_config_parses_with_zenoh_and_says_what_the_profile_needs() {
         assert_eq!(get("scouting/gossip/enabled"), "false");
         assert_eq!(get("transport/link/tls/enable_mtls"), "true");
         assert_eq!(get("transport/link/tls/verify_name_on_connect"), "true");
+        // Off: zenoh 1.10.2 panics a link task closing a QUIC link twice with it on
+        // (tests/tests/secure.rs::masters_that_come_and_go_re_engage_the_slave_and_no_link_close_panics).
+        assert_eq!(get("transport/link/tls/close_link_on_expiration"), "false");
         assert_eq!(
             get("transport/link/rx/max_message_size"),
             teleop_certs::MAX_MESSAGE_SIZE.to_string()
