@@ -29,7 +29,6 @@ mod config;
 mod step;
 mod summary;
 
-use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
@@ -64,10 +63,6 @@ struct Cli {
     /// Wait for an `Engage` operator command instead of engaging at start.
     #[arg(long)]
     no_auto_engage: bool,
-    /// Write per-setpoint round-trip samples here on exit (CSV: setpoint seq, round trip ns),
-    /// for `teleop-bench`.
-    #[arg(long, value_name = "FILE.csv")]
-    latency_samples: Option<PathBuf>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -126,7 +121,11 @@ async fn run<const N: usize>(
     .await?;
     let channels = st.channels(MasterChannels::add)?;
     let duration = cli.station.duration;
-    let samples = sample_capacity(cli.latency_samples.is_some(), duration, config.rate_hz);
+    let samples = sample_capacity(
+        cli.station.latency_samples.is_some(),
+        duration,
+        config.rate_hz,
+    );
     let round_trips = Arc::new(RoundTrips::new(samples));
     let peer = st
         .watch_peer(
@@ -170,7 +169,7 @@ async fn run<const N: usize>(
         round_trips: Some(Arc::clone(&round_trips)),
     };
     let fin = st.run(spec, beat, control).await?;
-    if let Some(path) = &cli.latency_samples {
+    if let Some(path) = &cli.station.latency_samples {
         write_round_trips(path, &round_trips.take_samples())
             .with_context(|| format!("writing {}", path.display()))?;
     }

@@ -55,6 +55,11 @@ pub struct StationArgs {
     /// Write the JSON summary here on exit.
     #[arg(long, value_name = "FILE.json")]
     pub summary: Option<std::path::PathBuf>,
+    /// Write per-setpoint latency samples here on exit, for `teleop-bench` (CSV; the
+    /// master's: setpoint seq, round trip ns; the slave's: setpoint seq, tick wait,
+    /// processing, publish hand-over and its wake-up and put parts, ns).
+    #[arg(long, value_name = "FILE.csv")]
+    pub latency_samples: Option<std::path::PathBuf>,
 }
 
 /// Why a station's TOML configuration file could not be loaded (the cause is the source).

@@ -19,7 +19,6 @@ mod config;
 mod step;
 mod summary;
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -49,10 +48,6 @@ struct Cli {
     /// Simulated slave or an external robot driver over Zenoh (overrides the config file).
     #[arg(long, value_enum)]
     robot: Option<Robot>,
-    /// Write per-setpoint latency samples here on exit (CSV: setpoint seq, tick wait,
-    /// processing, publish hand-over and its wake-up and put parts, ns), for `teleop-bench`.
-    #[arg(long, value_name = "FILE.csv")]
-    latency_samples: Option<PathBuf>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -140,7 +135,11 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
     // States, one every `state_decimation` periods (the spin window's clock), and their
     // hand-over samples (preallocated, never grow).
     let duration = cli.station.duration;
-    let samples = sample_capacity(cli.latency_samples.is_some(), duration, config.rate_hz);
+    let samples = sample_capacity(
+        cli.station.latency_samples.is_some(),
+        duration,
+        config.rate_hz,
+    );
     let period_ns = 1_000_000_000 / u64::from(config.rate_hz);
     let spec = OutputSpec {
         key: keys::slave_state(&rig),
@@ -180,7 +179,7 @@ async fn run(cli: Cli, config: SlaveConfig, rig: Rig) -> Result<()> {
         round_trips: None,
     };
     let fin = st.run(spec, (), control).await?;
-    if let Some(path) = &cli.latency_samples {
+    if let Some(path) = &cli.station.latency_samples {
         write_slave_samples(path, &fin.step.samples, &handovers.take_samples())
             .with_context(|| format!("writing {}", path.display()))?;
     }
