@@ -63,6 +63,7 @@ fn ensure_built(dir: &Path) -> Result<()> {
         "slave-station",
         "teleop-ctl",
         "teleop-relay",
+        "teleop-view",
     ]
     .iter()
     .all(|b| dir.join(b).exists());
@@ -87,6 +88,8 @@ fn ensure_built(dir: &Path) -> Result<()> {
         "teleop-ctl",
         "-p",
         "teleop-relay",
+        "-p",
+        "teleop-view",
     ]);
     match profile.as_str() {
         "debug" => {}
@@ -111,7 +114,8 @@ fn ensure_built(dir: &Path) -> Result<()> {
 }
 
 /// Path of a station binary (`master-station`, `slave-station`, the operator console
-/// `teleop-ctl` or the impairment relay `teleop-relay`), built if needed.
+/// `teleop-ctl`, the impairment relay `teleop-relay` or the live view `teleop-view`), built
+/// if needed.
 pub fn bin(name: &str) -> Result<PathBuf> {
     static BUILT: OnceLock<std::result::Result<PathBuf, String>> = OnceLock::new();
     let dir = BUILT

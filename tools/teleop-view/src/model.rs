@@ -56,17 +56,19 @@ impl Scene {
             .map(|p| [p.x, p.y])
             .collect();
         let links: Vec<f64> = slave.lengths[..slave.n_links].to_vec();
-        let reach: f64 = links.iter().sum();
         Self {
             rig: rig.as_str().to_owned(),
             path,
             slave_links_m: links,
             ellipse_scale: ELLIPSE_SCALE,
-            // The slave's reach around its base, which is the task frame's origin.
-            bounds_m: [-0.1, -reach, reach, reach],
+            bounds_m: BOUNDS_M,
         }
     }
 }
+
+/// What the page draws of the task frame, m: the slave's base (the origin), its elbow and the
+/// W path with a margin (`[x_min, y_min, x_max, y_max]`).
+const BOUNDS_M: [f64; 4] = [-0.05, -0.4, 0.75, 0.4];
 
 /// Metres drawn per (m/s)/(rad/s) of a manipulability ellipse's axis.
 const ELLIPSE_SCALE: f64 = 0.15;
@@ -643,5 +645,13 @@ mod tests {
         assert!(s.path.len() > 100);
         let start = Path::w_path().start();
         assert_eq!(s.path[0], [start.x, start.y]);
+        // The path and the slave's base are inside what the page draws.
+        let [x0, y0, x1, y1] = s.bounds_m;
+        for p in s.path.iter().chain([&[0.0, 0.0]]) {
+            assert!(
+                (x0..=x1).contains(&p[0]) && (y0..=y1).contains(&p[1]),
+                "{p:?}"
+            );
+        }
     }
 }
