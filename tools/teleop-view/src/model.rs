@@ -22,9 +22,9 @@ use serde::Serialize;
 
 /// Points of the slave's end-effector trace the view keeps (at most one per
 /// [`TRACE_STEP_S`]): 60 s.
-pub const TRACE_LEN: usize = 3000;
-/// Least time between two trace points, s.
-pub const TRACE_STEP_S: f64 = 0.02;
+pub const TRACE_LEN: usize = 1500;
+/// Least time between two trace points, s (the W task moves the slave about 1 mm in it).
+pub const TRACE_STEP_S: f64 = 0.04;
 /// Points of the scrolling plot the view keeps (one per frame at most): 30 s at 30 fps.
 pub const HISTORY_LEN: usize = 900;
 /// A station whose heartbeat is older than this is shown as silent, s.
@@ -227,7 +227,8 @@ impl Refusal {
 /// The view's knowledge of a rig.
 #[derive(Debug)]
 pub struct Model {
-    rig: Rig,
+    /// Each topic's full key on this rig, computed once.
+    keys: Vec<(String, Topic)>,
     slave_robot: PlanarRobot<2>,
     slave: Option<(f64, SlaveState)>,
     setpoint: Option<(f64, Setpoint)>,
@@ -253,7 +254,7 @@ impl Model {
     #[must_use]
     pub fn new(rig: Rig) -> Self {
         Self {
-            rig,
+            keys: Topic::ALL.iter().map(|t| (t.key(&rig), *t)).collect(),
             slave_robot: paper::slave(),
             slave: None,
             setpoint: None,
@@ -270,7 +271,7 @@ impl Model {
 
     /// The topic of `key` on this rig, if any.
     fn topic(&self, key: &str) -> Option<Topic> {
-        Topic::ALL.iter().copied().find(|t| t.key(&self.rig) == key)
+        self.keys.iter().find(|(k, _)| k == key).map(|(_, t)| *t)
     }
 
     /// Takes a payload that arrived on `key` at `t_s`; `Err` says why it changed nothing
