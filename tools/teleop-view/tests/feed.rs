@@ -142,6 +142,14 @@ fn the_feed_shows_what_the_rig_publishes_and_counts_the_junk() {
         let first: serde_json::Value =
             serde_json::from_str(first.to_text().expect("text")).expect("json");
         assert_eq!(first["scene"]["rig"], rig_name.as_str(), "{first}");
+        // A rig with no traffic yet: frames keep coming, with nothing in them.
+        let quiet = feed.next().await.expect("a message").expect("ok");
+        let quiet: serde_json::Value =
+            serde_json::from_str(quiet.to_text().expect("text")).expect("json");
+        let quiet = &quiet["frame"];
+        assert!(quiet["slave"].is_null() && quiet["setpoint"].is_null(), "{quiet}");
+        assert_eq!(quiet["master"]["heard"], false, "{quiet}");
+        assert_eq!(quiet["received"], serde_json::json!({}), "{quiet}");
 
         let heartbeat = Heartbeat {
             role: StationRole::Master,
