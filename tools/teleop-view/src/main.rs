@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use protocol::keys::{self, Rig};
 use station_runtime::net::{NetArgs, Transport};
-use station_runtime::station::init_tracing;
+use station_runtime::station::{init_tracing, station_tokio_runtime};
 use teleop_view::model::{Model, Scene};
 use teleop_view::server::{AppState, router, scene_json};
 use tokio::sync::watch;
@@ -54,11 +54,7 @@ fn main() -> Result<()> {
     cli.net
         .zenoh_config()
         .context("invalid network configuration")?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")?;
+    let runtime = station_tokio_runtime().context("starting the tokio runtime")?;
     runtime.block_on(run(cli, rig))
 }
 

@@ -147,7 +147,10 @@ fn the_feed_shows_what_the_rig_publishes_and_counts_the_junk() {
         let quiet: serde_json::Value =
             serde_json::from_str(quiet.to_text().expect("text")).expect("json");
         let quiet = &quiet["frame"];
-        assert!(quiet["slave"].is_null() && quiet["setpoint"].is_null(), "{quiet}");
+        assert!(
+            quiet["slave"].is_null() && quiet["setpoint"].is_null(),
+            "{quiet}"
+        );
         assert_eq!(quiet["master"]["heard"], false, "{quiet}");
         assert_eq!(quiet["received"], serde_json::json!({}), "{quiet}");
 
