@@ -54,10 +54,13 @@ if [ "$variant" = view ]; then
   view=$!
   for _ in $(seq 100); do grep -q 'http://' "$dir/view.log" && break; sleep 0.05; done
   addr=$(sed -nE 's|.*http://([^/]+)/.*|\1|p' "$dir/view.log" | head -1)
-  python3 "$dir/../ws_reader.py" "$addr" "$duration" > "$dir/reader.json" 2>&1 &
+  python3 "$dir/../ws_reader.py" "$addr" "$((duration - 1))" > "$dir/reader.json" 2>&1 &
   reader=$!
 fi
 wait "$master" || true
+# Both variants end alike: the slave outlives the master by 2 s (its HOLD on losing the master
+# is in every run's summary), then stops.
+sleep 2
 if [ "$variant" = view ]; then
   awk -v hz="$(getconf CLK_TCK)" '{print ($14 + $15) / hz}' "/proc/$view/stat" > "$dir/view.cpu_s" || true
   wait "$reader" || true
