@@ -71,7 +71,8 @@
 //! [`JointCommand`] with more or fewer rates than positions, a
 //! [`LinkTraffic`] round trip out of order), each with its
 //! own [`DecodeError`] variant. It never panics, whatever the bytes.
-//! `tests/wire_format.rs` pins the exact bytes of sample messages.
+//! `tests/wire_format.rs` pins the exact bytes of sample messages (the vectors are data,
+//! `tests/golden_v2.json`, shared with the Python bindings' tests).
 //!
 //! # Versioning policy
 //!
