@@ -98,11 +98,8 @@ fn main() -> Result<()> {
     cli.net
         .zenoh_config()
         .context("invalid network configuration")?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")?;
+    let runtime =
+        station_runtime::station::station_tokio_runtime().context("starting the tokio runtime")?;
     runtime.block_on(run(cli, rig, topics, domain_id))
 }
 
